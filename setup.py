@@ -1,0 +1,36 @@
+from glob import glob
+
+from setuptools import setup
+
+package_name = "cdpr_control"
+
+setup(
+    name=package_name,
+    version="0.1.0",
+    packages=["cdpr_force_node", "cdpr_sim_node", "cdpr_tools"],
+    data_files=[
+        ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
+        ("share/" + package_name, ["package.xml"]),
+        ("share/" + package_name + "/config/robots", glob("config/robots/*.yaml")),
+        ("share/" + package_name + "/config/params", glob("config/params/*.yaml")),
+        ("share/" + package_name + "/config/scenarios", glob("config/scenarios/*.yaml")),
+        ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
+    ],
+    install_requires=["setuptools"],
+    zip_safe=True,
+    maintainer="CDPR force-control developers",
+    maintainer_email="dev@example.com",
+    description="Force control for cable-driven parallel robots (ROS 2 Jazzy).",
+    license="Apache-2.0",
+    entry_points={
+        "console_scripts": [
+            "sim_node = cdpr_sim_node.node:main",
+            "force_node = cdpr_force_node.node:main",
+            "recorder = cdpr_tools.recorder:main",
+            "replay = cdpr_tools.replay:main",
+            "whatif = cdpr_tools.whatif:main",
+            "param = cdpr_tools.param_tool:main",
+            "scenario = cdpr_tools.scenario:main",
+        ],
+    },
+)
