@@ -1,0 +1,71 @@
+"""Topic names and QoS profiles shared by every node and tool of the stack.
+
+One table, so the nodes, the recorder and the replayer cannot disagree about a topic.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from rclpy.qos import (
+    DurabilityPolicy,
+    HistoryPolicy,
+    QoSProfile,
+    ReliabilityPolicy,
+)
+
+__all__ = ["TopicSpec", "TOPICS", "STATE", "CABLE_BREAK", "SETPOINT", "EFFORT_COMMANDS",
+           "DIAGNOSTICS", "REQUEST_BREAK", "PARAMETER_EVENTS", "STREAM_QOS", "LATCHED_QOS"]
+
+# 2 kHz streams: reliable so a recorder sees every message, keep_last so no publisher blocks.
+STREAM_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=10,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+# Events a late joiner must still see (cable breaks).
+LATCHED_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=16,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.TRANSIENT_LOCAL,
+)
+
+
+@dataclass(frozen=True)
+class TopicSpec:
+    name: str
+    type_name: str  # "pkg/msg/Type"
+    qos: QoSProfile
+
+
+STATE = TopicSpec("/cdpr/platform_state", "cdpr_msgs/msg/PlatformState", STREAM_QOS)
+CABLE_BREAK = TopicSpec("/cdpr/cable_break", "cdpr_msgs/msg/CableBreak", LATCHED_QOS)
+REQUEST_BREAK = TopicSpec("/cdpr/request_break", "std_msgs/msg/UInt16", LATCHED_QOS)
+SETPOINT = TopicSpec("/cdpr/winch_setpoint", "cdpr_msgs/msg/WinchSetpoint", STREAM_QOS)
+# ros2_control forward_command_controller convention: /<controller>/commands.
+EFFORT_COMMANDS = TopicSpec(
+    "/winch_effort_controller/commands", "std_msgs/msg/Float64MultiArray", STREAM_QOS
+)
+DIAGNOSTICS = TopicSpec("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", STREAM_QOS)
+PARAMETER_EVENTS = TopicSpec(
+    "/parameter_events",
+    "rcl_interfaces/msg/ParameterEvent",
+    QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=1000,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=DurabilityPolicy.VOLATILE,
+    ),
+)
+
+TOPICS: tuple[TopicSpec, ...] = (
+    STATE,
+    CABLE_BREAK,
+    REQUEST_BREAK,
+    SETPOINT,
+    EFFORT_COMMANDS,
+    DIAGNOSTICS,
+    PARAMETER_EVENTS,
+)
