@@ -14,8 +14,19 @@ from rclpy.qos import (
     ReliabilityPolicy,
 )
 
-__all__ = ["TopicSpec", "TOPICS", "STATE", "CABLE_BREAK", "SETPOINT", "EFFORT_COMMANDS",
-           "DIAGNOSTICS", "REQUEST_BREAK", "PARAMETER_EVENTS", "STREAM_QOS", "LATCHED_QOS"]
+__all__ = [
+    "CABLE_BREAK",
+    "DIAGNOSTICS",
+    "EFFORT_COMMANDS",
+    "LATCHED_QOS",
+    "PARAMETER_EVENTS",
+    "REQUEST_BREAK",
+    "SETPOINT",
+    "STATE",
+    "STREAM_QOS",
+    "TOPICS",
+    "TopicSpec",
+]
 
 # 2 kHz streams: reliable so a recorder sees every message, keep_last so no publisher blocks.
 STREAM_QOS = QoSProfile(

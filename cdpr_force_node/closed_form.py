@@ -1,0 +1,83 @@
+"""Closed-form force distributions: Pott, Bruckmann, Mikelsons 2009 and its improved
+variant (Pott 2013), a feasible method that covers (nearly) the whole workspace.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .solution_space import GramFactor
+
+__all__ = ["closed_form", "improved_closed_form"]
+
+FloatArray = NDArray[np.float64]
+
+
+def closed_form(
+    AT: FloatArray, w: FloatArray, f_min: FloatArray, f_max: FloatArray, fac: GramFactor
+) -> FloatArray:
+    """f = f_m - A^{+T} (w + A^T f_m), f_m = (f_min + f_max) / 2 (Pott et al. 2009).
+
+    The point of S closest to the box centre; feasible only if it lies in the box.
+    """
+    f_m = 0.5 * (f_min + f_max)
+    return f_m - AT.T @ (fac.G_pinv @ (w + AT @ f_m))
+
+
+def improved_closed_form(
+    AT: FloatArray,
+    w: FloatArray,
+    f_min: FloatArray,
+    f_max: FloatArray,
+    fac: GramFactor,
+    tol: float = 1e-9,
+) -> FloatArray | None:
+    """Improved closed form (Pott 2013): fix the most violated cable at its bound and repeat.
+
+    Each fixing moves cable k to the wrench side, w <- w + a_k f_k, and removes column a_k;
+    (A^T A)^+ of the reduced matrix follows from a Sherman-Morrison downdate, so the method
+    needs no new factorisation and at most r iterations.
+
+    Parameters
+    ----------
+    tol : float  violations up to tol * max(f_max) [N] count as feasible.
+
+    Returns
+    -------
+    (m,) ndarray inside [f_min, f_max] with A^T f = -w, or None when fewer than n cables
+    would remain free (the method finds no feasible distribution).
+    """
+    n, m = AT.shape
+    if fac.rank < n:
+        return None
+    G_pinv = fac.G_pinv
+    free = np.ones(m, dtype=bool)
+    f = np.empty(m)
+    w_eff = np.asarray(w, dtype=float).copy()
+    f_tol = tol * float(np.max(f_max))
+    for _ in range(m - n + 1):
+        A_F = AT[:, free]
+        f_m = 0.5 * (f_min[free] + f_max[free])
+        f_F = f_m - A_F.T @ (G_pinv @ (w_eff + A_F @ f_m))
+        low = f_min[free] - f_F
+        high = f_F - f_max[free]
+        viol = np.maximum(low, high)
+        k_local = int(np.argmax(viol))
+        if viol[k_local] <= f_tol:
+            f[free] = np.clip(f_F, f_min[free], f_max[free])
+            return f
+        if A_F.shape[1] <= n:
+            return None
+        k = int(np.flatnonzero(free)[k_local])
+        bound = f_min[k] if low[k_local] > high[k_local] else f_max[k]
+        a_k = AT[:, k]
+        Ga = G_pinv @ a_k
+        denom = 1.0 - a_k @ Ga
+        if denom <= 1e-12:  # the remaining cables would lose rank
+            return None
+        G_pinv = G_pinv + np.outer(Ga, Ga) / denom
+        f[k] = bound
+        free[k] = False
+        w_eff = w_eff + a_k * bound
+    return None

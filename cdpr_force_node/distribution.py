@@ -1,0 +1,381 @@
+"""Force distribution: the public API of the core, and the stateful per-robot distributor
+used on the 2 kHz path.
+
+Sign convention (Boumann & Bruckmann 2020, eq. 3): A^T f = -w, with A^T the n x m
+structure matrix and w the wrench of everything but the cables (gravity, inertia, the
+potential field of the controller).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from enum import IntEnum, StrEnum
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from . import closed_form as _cf
+from .errors import InputError
+from .nearest_corner import blend_corners, box_corners, corner_distances_sq, corner_weights
+from .puncture import puncture_from_factor
+from .slack_qp import SlackQP
+from .solution_space import GramFactor, gram_factor
+
+__all__ = [
+    "DistributionResult",
+    "DistributorConfig",
+    "FeasibleMethod",
+    "ForceDistributor",
+    "Method",
+    "Producer",
+    "check_problem",
+    "improved_closed_form",
+    "nearest_corner",
+    "puncture",
+    "slack_qp",
+]
+
+FloatArray = NDArray[np.float64]
+
+
+class Method(StrEnum):
+    """What the distributor does each cycle."""
+
+    AUTO = "auto"  # feasible method, nearest corner when it finds nothing (the paper)
+    AUTO_QP = "auto_qp"  # feasible method, slack QP when it finds nothing
+    NEAREST_CORNER = "nearest_corner"  # always the nearest corner method
+    SLACK_QP = "slack_qp"  # always the slack QP
+
+
+class FeasibleMethod(StrEnum):
+    """The feasibility check / feasible solution used by AUTO and AUTO_QP."""
+
+    PUNCTURE = "puncture"
+    IMPROVED_CLOSED_FORM = "improved_closed_form"
+
+
+class Producer(IntEnum):
+    """Which method produced the forces (values equal cdpr_msgs/WinchSetpoint METHOD_*)."""
+
+    PUNCTURE = 0
+    IMPROVED_CLOSED_FORM = 1
+    NEAREST_CORNER = 2
+    SLACK_QP = 3
+    SAFE_HOLD = 4
+
+
+@dataclass(frozen=True)
+class DistributorConfig:
+    """Tunables of the distributor (immutable; swap a new one in at a cycle boundary).
+
+    p : nearest-corner exponent (eq. 12), > 0.
+    D1, D2 : slack-QP diagonal weights [1/N^2] (eq. 10), scalars or per row.
+    f_target : slack-QP target forces f~ [N]; None means the box centre.
+    tol : relative tolerance of the feasibility tests (times max f_max).
+    d_tol : a corner closer than d_tol * max f_max to S counts as lying on S.
+    """
+
+    method: Method = Method.AUTO
+    feasible_method: FeasibleMethod = FeasibleMethod.PUNCTURE
+    p: float = 20.0
+    D1: float | tuple[float, ...] = 1.0
+    D2: float | tuple[float, ...] = 1e-3
+    f_target: tuple[float, ...] | None = None
+    tol: float = 1e-9
+    d_tol: float = 1e-12
+
+
+@dataclass
+class DistributionResult:
+    """Outcome of one distribution call.
+
+    forces : (m,) [N], inside the limits; exactly 0 for removed cables.
+    producer : which method produced them.
+    wrench_met : True when A^T f = -w holds (a feasible method succeeded).
+    residual : A^T f + w [N, N m]; zero when wrench_met.
+    status : short text ("ok", "outside WFW", "singular pose", QP status, ...).
+    rank : rank of the active structure matrix.
+    """
+
+    forces: FloatArray
+    producer: Producer
+    wrench_met: bool
+    residual: FloatArray
+    status: str = "ok"
+    rank: int = 0
+    extra: dict[str, float] = field(default_factory=dict)
+
+
+def check_problem(
+    AT: ArrayLike, w: ArrayLike, f_min: ArrayLike, f_max: ArrayLike
+) -> tuple[FloatArray, FloatArray, FloatArray, FloatArray]:
+    """Validate and normalise (A^T, w, f_min, f_max); raise InputError naming the problem."""
+    AT = np.asarray(AT, dtype=float)
+    w = np.asarray(w, dtype=float)
+    if AT.ndim != 2 or AT.shape[0] < 1 or AT.shape[1] < 1:
+        raise InputError(f"A^T must be a non-empty n x m matrix, got shape {AT.shape}")
+    n, m = AT.shape
+    if w.shape != (n,):
+        raise InputError(f"w must have n = {n} entries (rows of A^T), got shape {w.shape}")
+    if not np.all(np.isfinite(AT)):
+        raise InputError("A^T contains NaN or Inf")
+    if not np.all(np.isfinite(w)):
+        raise InputError(f"w contains NaN or Inf: {w}")
+    lo, hi = _limits(f_min, f_max, m)
+    return AT, w, lo, hi
+
+
+def _limits(f_min: ArrayLike, f_max: ArrayLike, m: int) -> tuple[FloatArray, FloatArray]:
+    lo, hi = np.asarray(f_min, dtype=float), np.asarray(f_max, dtype=float)
+    for name, v in (("f_min", lo), ("f_max", hi)):
+        if v.ndim > 1 or (v.ndim == 1 and v.shape[0] != m):
+            raise InputError(f"{name} must be a scalar or have m = {m} entries, got {v.shape}")
+        if not np.all(np.isfinite(v)):
+            raise InputError(f"{name} contains NaN or Inf")
+    lo, hi = np.broadcast_to(lo, (m,)).copy(), np.broadcast_to(hi, (m,)).copy()
+    bad = np.flatnonzero(lo >= hi)
+    if bad.size:
+        i = int(bad[0])
+        raise InputError(f"f_min ({lo[i]} N) must be < f_max ({hi[i]} N) (cable {i})")
+    return lo, hi
+
+
+def _check_p(p: float) -> float:
+    if not (isinstance(p, int | float | np.floating) and math.isfinite(p) and p > 0):
+        raise InputError(f"p must be a finite number > 0, got {p!r}")
+    return float(p)
+
+
+def nearest_corner(
+    AT: ArrayLike, w: ArrayLike, f_min: ArrayLike, f_max: ArrayLike, p: float, d_tol: float = 1e-12
+) -> FloatArray:
+    """Nearest corner method (Boumann & Bruckmann 2020, eqs. 11-13) for any m and r.
+
+    Parameters
+    ----------
+    AT : (n, m) structure matrix A^T.
+    w : (n,) wrench, A^T f = -w.
+    f_min, f_max : scalars or (m,) force limits [N].
+    p : exponent of the weights g_j = (L / d_j)^p, > 0; stable up to p = 1e4 and beyond.
+    d_tol : corners within d_tol * max(f_max) of S count as lying on S.
+
+    Returns
+    -------
+    (m,) forces in [f_min, f_max]: the d^-p weighted mean of the box corners. If corners lie
+    on S they get all the weight (their mean). For m <= n or a singular A^T, distances are
+    taken to the least-squares solution set (see cdpr_force_node.nearest_corner).
+
+    >>> AT = np.array([[1.0, -1.0]])           # one DOF, two opposing cables
+    >>> nearest_corner(AT, np.array([-5.0]), 0.0, 10.0, p=2.0)  # wants +5 N: cable 0 pulls
+    array([6.42857143, 3.57142857])
+    """
+    AT, w, lo, hi = check_problem(AT, w, f_min, f_max)
+    p = _check_p(p)
+    FE = box_corners(lo, hi)
+    fac = gram_factor(AT)
+    d2 = corner_distances_sq(FE @ AT.T, w, fac.G_pinv)
+    return blend_corners(FE, corner_weights(d2, p, (d_tol * float(hi.max())) ** 2))
+
+
+def puncture(
+    AT: ArrayLike, w: ArrayLike, f_min: ArrayLike, f_max: ArrayLike, tol: float = 1e-9
+) -> FloatArray | None:
+    """Puncture method (Mueller, Reichert, Bruckmann 2014) with the improved closed form
+    as inner point. Returns feasible forces with A^T f = -w, or None when it finds none
+    (outside its workspace, or A^T rank-deficient).
+
+    >>> AT = np.array([[1.0, -1.0]])
+    >>> puncture(AT, np.array([-5.0]), 1.0, 10.0)   # least forces producing +5 N
+    array([6., 1.])
+    """
+    AT, w, lo, hi = check_problem(AT, w, f_min, f_max)
+    return puncture_from_factor(AT, w, lo, hi, gram_factor(AT), tol)
+
+
+def improved_closed_form(
+    AT: ArrayLike, w: ArrayLike, f_min: ArrayLike, f_max: ArrayLike, tol: float = 1e-9
+) -> FloatArray | None:
+    """Improved closed-form method (Pott 2013); None when it finds no feasible forces."""
+    AT, w, lo, hi = check_problem(AT, w, f_min, f_max)
+    return _cf.improved_closed_form(AT, w, lo, hi, gram_factor(AT), tol)
+
+
+def slack_qp(
+    AT: ArrayLike,
+    w: ArrayLike,
+    f_min: ArrayLike,
+    f_max: ArrayLike,
+    D1: ArrayLike | None = None,
+    D2: ArrayLike | None = None,
+    f_target: ArrayLike | None = None,
+) -> FloatArray:
+    """Slack-variable QP (eq. 10, Cote/Cardou/Gosselin 2016) solved with OSQP.
+
+    D1 (n,) and D2 (m,) are diagonal weights [1/N^2] (default I and 1e-3 I); f_target the
+    target forces [N] (default the box centre). Always returns forces in the box.
+    """
+    AT, w, lo, hi = check_problem(AT, w, f_min, f_max)
+    n, m = AT.shape
+    d1 = _weights(1.0 if D1 is None else D1, n, "D1")
+    d2 = _weights(1e-3 if D2 is None else D2, m, "D2")
+    ft = 0.5 * (lo + hi) if f_target is None else _vector(f_target, m, "f_target")
+    return SlackQP(n, m, d1, d2).solve(AT, w, lo, hi, ft).f
+
+
+def _weights(value: ArrayLike, size: int, name: str) -> FloatArray:
+    v = (
+        np.broadcast_to(np.asarray(value, dtype=float), (size,))
+        if np.ndim(value) == 0
+        else (np.asarray(value, dtype=float))
+    )
+    if v.shape != (size,) or not np.all(np.isfinite(v)) or np.any(v <= 0):
+        raise InputError(f"{name} must be a positive scalar or {size} positive numbers")
+    return v.copy()
+
+
+def _vector(value: ArrayLike, size: int, name: str) -> FloatArray:
+    v = np.asarray(value, dtype=float)
+    if v.shape != (size,) or not np.all(np.isfinite(v)):
+        raise InputError(f"{name} must have {size} finite entries, got shape {v.shape}")
+    return v
+
+
+class ForceDistributor:
+    """Per-robot force distribution for the real-time path.
+
+    Precomputes what depends only on the robot and its limits (the 2^m box corners, the
+    QP's sparsity pattern), keeps the QP warm between cycles, and removes broken cables:
+    the methods then run on the remaining cables and a removed cable reports exactly 0 N.
+
+    Parameters
+    ----------
+    n : wrench dimension (rows of A^T).
+    f_min, f_max : (m,) force limits [N] of all cables.
+    config : DistributorConfig.
+    """
+
+    def __init__(
+        self, n: int, f_min: ArrayLike, f_max: ArrayLike, config: DistributorConfig | None = None
+    ) -> None:
+        lo, hi = np.atleast_1d(np.asarray(f_min, float)), np.atleast_1d(np.asarray(f_max, float))
+        m = max(lo.size, hi.size)
+        self.n, self.m = int(n), int(m)
+        self._lo, self._hi = _limits(lo if lo.size > 1 else lo[0], hi if hi.size > 1 else hi[0], m)
+        self.active = np.ones(m, dtype=bool)
+        self.config = DistributorConfig()
+        self.configure(config or DistributorConfig())
+
+    # ---- configuration (never called from the tick) -------------------------------------
+    def configure(self, config: DistributorConfig) -> None:
+        """Validate and swap in a new configuration (call between cycles)."""
+        _check_p(config.p)
+        if config.tol <= 0 or config.d_tol <= 0:
+            raise InputError("tol and d_tol must be > 0")
+        _weights(config.D1, self.n, "D1")
+        _weights(config.D2, self.m, "D2")
+        if config.f_target is not None:
+            _vector(config.f_target, self.m, "f_target")
+        self.config = replace(
+            config,
+            method=Method(config.method),
+            feasible_method=FeasibleMethod(config.feasible_method),
+        )
+        self._rebuild()
+
+    def set_limits(self, f_min: ArrayLike, f_max: ArrayLike) -> None:
+        """New force limits [N] for all cables (validated; call between cycles)."""
+        self._lo, self._hi = _limits(f_min, f_max, self.m)
+        self._rebuild()
+
+    def remove_cable(self, index: int) -> None:
+        """Take cable ``index`` (0-based) out of the distribution, e.g. after a break."""
+        if not isinstance(index, int | np.integer) or not 0 <= index < self.m:
+            raise InputError(f"unknown cable index {index!r}: the robot has cables 0..{self.m - 1}")
+        self.active[index] = False
+        self._rebuild()
+
+    def restore_cables(self) -> None:
+        """Put every cable back (a repaired robot)."""
+        self.active[:] = True
+        self._rebuild()
+
+    @property
+    def f_min(self) -> FloatArray:
+        return self._lo
+
+    @property
+    def f_max(self) -> FloatArray:
+        return self._hi
+
+    def _rebuild(self) -> None:
+        cfg = self.config
+        idx = np.flatnonzero(self.active)
+        self._idx = idx
+        self._all_active = idx.size == self.m
+        self._lo_a, self._hi_a = self._lo[idx], self._hi[idx]
+        self._FE = box_corners(self._lo_a, self._hi_a) if 0 < idx.size <= 20 else None
+        self._f_tol = cfg.tol * float(self._hi.max())
+        self._d_tol_sq = (cfg.d_tol * float(self._hi.max())) ** 2
+        ft = 0.5 * (self._lo + self._hi) if cfg.f_target is None else np.asarray(cfg.f_target)
+        self._f_target_a = ft[idx]
+        self._qp: SlackQP | None = None
+        if cfg.method in (Method.SLACK_QP, Method.AUTO_QP) and idx.size:
+            d1 = _weights(cfg.D1, self.n, "D1")
+            d2 = _weights(cfg.D2, self.m, "D2")[idx]
+            self._qp = SlackQP(self.n, idx.size, d1, d2)
+
+    # ---- the real-time path ---------------------------------------------------------------
+    def compute(self, AT: FloatArray, w: FloatArray) -> DistributionResult:
+        """Distribute the wrench w over the active cables; A^T is n x m (all cables).
+
+        # called from the 2 kHz tick
+        """
+        if AT.shape != (self.n, self.m) or w.shape != (self.n,):
+            raise InputError(
+                f"expected A^T {(self.n, self.m)} and w ({self.n},), got {AT.shape} and {w.shape}"
+            )
+        if not (math.isfinite(float(AT.sum())) and math.isfinite(float(w.sum()))):
+            raise InputError("A^T or w contains NaN or Inf")
+        forces = np.zeros(self.m)
+        if self._idx.size == 0:  # every cable broken: nothing to command
+            return DistributionResult(forces, Producer.SAFE_HOLD, False, w.copy(), "no cables")
+        A = AT if self._all_active else AT[:, self._idx]
+        fac = gram_factor(A)
+        cfg = self.config
+        f, producer, met, status = None, Producer.NEAREST_CORNER, False, "outside WFW"
+        if cfg.method in (Method.AUTO, Method.AUTO_QP):
+            f = self._feasible(A, w, fac)
+            if f is not None:
+                met, status = True, "ok"
+                producer = (
+                    Producer.PUNCTURE
+                    if cfg.feasible_method is FeasibleMethod.PUNCTURE
+                    else Producer.IMPROVED_CLOSED_FORM
+                )
+            elif fac.rank < self.n:
+                status = "singular pose" if self._idx.size >= self.n else "fewer cables than DOF"
+        if f is None:
+            if self._qp is not None and cfg.method in (Method.SLACK_QP, Method.AUTO_QP):
+                qp = self._qp.solve(A, w, self._lo_a, self._hi_a, self._f_target_a)
+                f, producer = qp.f, Producer.SLACK_QP
+                status = qp.status if cfg.method is Method.SLACK_QP else status
+            else:
+                f = self._nearest_corner(A, w, fac)
+        forces[self._idx] = f
+        residual = A @ f + w
+        return DistributionResult(forces, producer, met, residual, status, fac.rank)
+
+    def _feasible(self, A: FloatArray, w: FloatArray, fac: GramFactor) -> FloatArray | None:
+        # called from the 2 kHz tick
+        if self.config.feasible_method is FeasibleMethod.PUNCTURE:
+            return puncture_from_factor(A, w, self._lo_a, self._hi_a, fac, self.config.tol)
+        return _cf.improved_closed_form(A, w, self._lo_a, self._hi_a, fac, self.config.tol)
+
+    def _nearest_corner(self, A: FloatArray, w: FloatArray, fac: GramFactor) -> FloatArray:
+        # called from the 2 kHz tick
+        FE = self._FE
+        if FE is None:
+            raise InputError("nearest corner supports at most 20 active cables")
+        d2 = corner_distances_sq(FE @ A.T, w, fac.G_pinv)
+        return blend_corners(FE, corner_weights(d2, self.config.p, self._d_tol_sq))

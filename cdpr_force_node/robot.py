@@ -1,0 +1,243 @@
+"""Robot model: anchors, degrees of freedom, force limits and inertia, loaded from YAML.
+
+A robot file (``config/robots/*.yaml``) has these keys (SI units)::
+
+    name: paper_planar_4          # identifier
+    description: free text        # optional
+    source: citation              # optional: where the geometry comes from
+    dof: 2                        # 2 planar point mass, 3 planar rigid body, 6 spatial
+    base_anchors: [[x, y], ...]   # b_i in frame B [m], one row per cable
+    platform_anchors: [[x, y], ...]  # p_i in frame P [m]; omitted (zeros) for dof 2
+    f_min: 5.0                    # [N], scalar or one value per cable
+    f_max: 150.0                  # [N], scalar or one value per cable
+    mass: 1.0                     # platform mass m_p [kg]
+    inertia: 0.01                 # [kg m^2]: scalar I_zz for dof 3, 3x3 tensor (frame P) for dof 6
+    gravity: [0.0, -9.81]         # [m/s^2] in frame B, length 2 (planar) or 3 (spatial)
+    workspace: [[xmin, xmax], [ymin, ymax]]  # optional: box used for workspace maps [m]
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import yaml
+from numpy.typing import NDArray
+
+from .errors import ConfigError
+
+__all__ = ["POSE_SIZE", "RobotModel", "load_robot", "robot_from_dict"]
+
+FloatArray = NDArray[np.float64]
+
+POSE_SIZE = {2: 2, 3: 3, 6: 6}  # dof -> length of the pose vector x
+_SPACE_DIM = {2: 2, 3: 2, 6: 3}  # dof -> dimension of anchor coordinates
+_KEYS = {
+    "name",
+    "description",
+    "source",
+    "dof",
+    "base_anchors",
+    "platform_anchors",
+    "f_min",
+    "f_max",
+    "mass",
+    "inertia",
+    "gravity",
+    "workspace",
+    "assumption",
+}
+
+
+@dataclass(frozen=True)
+class RobotModel:
+    """Immutable description of a CDPR.
+
+    Attributes
+    ----------
+    name : str
+    dof : int
+        n, the platform's degrees of freedom (2, 3 or 6).
+    b : (m, d) ndarray
+        Base anchors b_i in frame B [m], d = 2 (planar) or 3 (spatial).
+    p : (m, d) ndarray
+        Platform anchors p_i in frame P [m] (zeros for the point mass).
+    f_min, f_max : (m,) ndarray
+        Cable force limits [N].
+    mass : float
+        Platform mass m_p [kg].
+    inertia : (3, 3) ndarray
+        Inertia tensor I about the centre of gravity in frame P [kg m^2]; planar
+        robots use I[2, 2].
+    gravity : (d,) ndarray
+        Gravitational acceleration in frame B [m/s^2].
+    """
+
+    name: str
+    dof: int
+    b: FloatArray
+    p: FloatArray
+    f_min: FloatArray
+    f_max: FloatArray
+    mass: float
+    inertia: FloatArray
+    gravity: FloatArray
+    workspace: FloatArray | None = None
+    meta: Mapping[str, str] = field(default_factory=dict)
+
+    @property
+    def m(self) -> int:
+        """Number of cables m."""
+        return int(self.b.shape[0])
+
+    @property
+    def n(self) -> int:
+        """Degrees of freedom n (rows of A^T)."""
+        return self.dof
+
+    @property
+    def pose_size(self) -> int:
+        return POSE_SIZE[self.dof]
+
+    def with_limits(self, f_min: float | FloatArray, f_max: float | FloatArray) -> RobotModel:
+        """Copy of the robot with new force limits [N] (validated)."""
+        lo, hi = _limits(f_min, f_max, self.m)
+        return replace(self, f_min=lo, f_max=hi)
+
+    def subset(self, cables: list[int]) -> RobotModel:
+        """Copy of the robot keeping only the listed cables (in that order)."""
+        idx = np.asarray(cables, dtype=int)
+        return replace(
+            self, b=self.b[idx], p=self.p[idx], f_min=self.f_min[idx], f_max=self.f_max[idx]
+        )
+
+
+def load_robot(path: str | Path) -> RobotModel:
+    """Load and validate a robot YAML file; raise ConfigError naming the offending key."""
+    path = Path(path)
+    try:
+        data = yaml.safe_load(path.read_text())
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read robot file ({err.strerror})") from err
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{path}: not valid YAML ({err})") from err
+    try:
+        return robot_from_dict(data)
+    except ConfigError as err:
+        raise ConfigError(f"{path}: {err}") from err
+
+
+def robot_from_dict(data: Any) -> RobotModel:
+    """Build a RobotModel from a mapping with the keys documented in this module."""
+    if not isinstance(data, Mapping):
+        raise ConfigError("robot description must be a mapping of keys")
+    unknown = sorted(set(data) - _KEYS)
+    if unknown:
+        raise ConfigError(f"unknown key(s) {unknown}; allowed: {sorted(_KEYS)}")
+    for key in ("name", "dof", "base_anchors", "f_min", "f_max", "mass"):
+        if key not in data:
+            raise ConfigError(f"missing key '{key}'")
+    dof = data["dof"]
+    if dof not in POSE_SIZE:
+        raise ConfigError(f"'dof' must be 2, 3 or 6, got {dof!r}")
+    d = _SPACE_DIM[dof]
+    b = _matrix(data["base_anchors"], "base_anchors", d)
+    m = b.shape[0]
+    if "platform_anchors" in data and data["platform_anchors"] is not None:
+        p = _matrix(data["platform_anchors"], "platform_anchors", d)
+        if p.shape[0] != m:
+            raise ConfigError(f"'platform_anchors' has {p.shape[0]} rows, 'base_anchors' has {m}")
+        if dof == 2 and np.any(p != 0.0):
+            raise ConfigError("'platform_anchors' must be zero or omitted for dof 2")
+    else:
+        p = np.zeros((m, d))
+    if m < 1:
+        raise ConfigError("'base_anchors' needs at least one cable")
+    _check_coincident(b, p)
+    lo, hi = _limits(data["f_min"], data["f_max"], m)
+    mass = _positive(data["mass"], "mass")
+    inertia = _inertia(data.get("inertia"), dof)
+    g_default = [0.0, -9.81] if d == 2 else [0.0, 0.0, -9.81]
+    gravity = _vector(data.get("gravity", g_default), "gravity", d)
+    ws = data.get("workspace")
+    workspace = None if ws is None else _matrix(ws, "workspace", 2)
+    meta = {k: str(data[k]) for k in ("description", "source", "assumption") if k in data}
+    return RobotModel(
+        str(data["name"]), int(dof), b, p, lo, hi, mass, inertia, gravity, workspace, meta
+    )
+
+
+def _matrix(value: Any, key: str, cols: int) -> FloatArray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"'{key}' must be a list of numeric rows ({err})") from err
+    if arr.ndim != 2 or arr.shape[1] != cols:
+        raise ConfigError(f"'{key}' must have shape (rows, {cols}), got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise ConfigError(f"'{key}' contains NaN or Inf")
+    return arr
+
+
+def _vector(value: Any, key: str, size: int) -> FloatArray:
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (size,) or not np.all(np.isfinite(arr)):
+        raise ConfigError(f"'{key}' must be {size} finite numbers, got {value!r}")
+    return arr
+
+
+def _positive(value: Any, key: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"'{key}' must be a number, got {value!r}") from err
+    if not np.isfinite(v) or v <= 0.0:
+        raise ConfigError(f"'{key}' must be > 0, got {value!r}")
+    return v
+
+
+def _limits(f_min: Any, f_max: Any, m: int) -> tuple[FloatArray, FloatArray]:
+    lo = np.broadcast_to(np.asarray(f_min, dtype=float), (m,)).copy()
+    hi = np.broadcast_to(np.asarray(f_max, dtype=float), (m,)).copy()
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        raise ConfigError("'f_min'/'f_max' contain NaN or Inf")
+    bad = np.flatnonzero(lo >= hi)
+    if bad.size:
+        i = int(bad[0])
+        raise ConfigError(f"'f_min' ({lo[i]} N) must be < 'f_max' ({hi[i]} N) for cable {i}")
+    if np.any(lo < 0.0):
+        raise ConfigError("'f_min' must be >= 0 N: cables can only pull")
+    return lo, hi
+
+
+def _inertia(value: Any, dof: int) -> FloatArray:
+    if value is None:
+        if dof == 2:
+            return np.zeros((3, 3))
+        raise ConfigError(f"missing key 'inertia' (needed for dof {dof})")
+    arr = np.asarray(value, dtype=float)
+    if dof == 3 and arr.ndim == 0:
+        if not np.isfinite(arr) or arr <= 0:
+            raise ConfigError(f"'inertia' must be > 0 kg m^2, got {value!r}")
+        return np.diag([0.0, 0.0, float(arr)])
+    if dof == 2 and arr.ndim == 0:
+        return np.zeros((3, 3))
+    if arr.shape != (3, 3) or not np.all(np.isfinite(arr)):
+        raise ConfigError(f"'inertia' must be a 3x3 tensor [kg m^2] for dof {dof}")
+    if not np.allclose(arr, arr.T) or np.linalg.eigvalsh(arr).min() <= 0:
+        raise ConfigError("'inertia' must be symmetric positive definite")
+    return arr
+
+
+def _check_coincident(b: FloatArray, p: FloatArray, tol: float = 1e-9) -> None:
+    """Two cables with the same base and platform anchors are one cable counted twice."""
+    m = b.shape[0]
+    for i in range(m):
+        for j in range(i + 1, m):
+            if np.allclose(b[i], b[j], atol=tol) and np.allclose(p[i], p[j], atol=tol):
+                raise ConfigError(
+                    f"'base_anchors'/'platform_anchors': cables {i} and {j} are coincident"
+                )

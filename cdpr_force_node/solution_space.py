@@ -1,0 +1,75 @@
+"""The solution space S = {f : A^T f = -w} = {f0 + H lambda} (Boumann & Bruckmann 2020, eqs. 5-7).
+
+Everything here is built on one factorisation per cycle: the eigen-decomposition of the
+Gram matrix A^T A (n x n), which yields its (pseudo-)inverse, the rank of A^T, and with it
+f0, the closed forms and the nearest-corner distances.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["GramFactor", "gram_factor", "kernel_basis", "min_norm_forces", "pinv_rows"]
+
+FloatArray = NDArray[np.float64]
+
+
+class GramFactor(NamedTuple):
+    """Pseudo-inverse of the Gram matrix A^T A and the rank of A^T.
+
+    Attributes
+    ----------
+    G_pinv : (n, n) ndarray   (A^T A)^+, equal to (A^T A)^-1 when A^T has full row rank.
+    rank : int                numerical rank of A^T.
+    cond : float              condition number of A^T (ratio of extreme singular values).
+    """
+
+    G_pinv: FloatArray
+    rank: int
+    cond: float
+
+
+def gram_factor(AT: FloatArray, rank_tol: float = 1e-10) -> GramFactor:
+    """Factorise A^T A once per cycle.
+
+    Parameters
+    ----------
+    AT : (n, m) ndarray   structure matrix A^T.
+    rank_tol : float      singular values below rank_tol * sigma_max count as zero.
+    """
+    lam, Q = np.linalg.eigh(AT @ AT.T)
+    lam_max = lam[-1]
+    # lambda = sigma^2, so the rank test on lambda uses rank_tol^2.
+    keep = lam > (rank_tol * rank_tol) * lam_max if lam_max > 0 else lam > np.inf
+    Qk = Q[:, keep] / np.sqrt(lam[keep])
+    rank = int(keep.sum())
+    cond = float(np.sqrt(lam_max / lam[0])) if lam[0] > 0 else float("inf")
+    return GramFactor(Qk @ Qk.T, rank, cond)
+
+
+def pinv_rows(AT: FloatArray, fac: GramFactor) -> FloatArray:
+    """A^{+T} = A (A^T A)^+, the m x n Moore-Penrose pseudo-inverse of A^T."""
+    return AT.T @ fac.G_pinv
+
+
+def min_norm_forces(AT: FloatArray, w: FloatArray, fac: GramFactor) -> FloatArray:
+    """f0 = -A^{+T} w, the least-norm point of S (eq. 5).
+
+    When A^T lacks full row rank (m < n, or a singular pose) f0 is the least-norm
+    least-squares solution: it makes ||A^T f + w|| as small as any f can.
+
+    >>> AT = np.array([[1.0, -1.0, 0.0], [0.0, 0.0, 1.0]])
+    >>> min_norm_forces(AT, np.array([-2.0, -1.0]), gram_factor(AT))
+    array([ 1., -1.,  1.])
+    """
+    return -(AT.T @ (fac.G_pinv @ w))
+
+
+def kernel_basis(AT: FloatArray, rank_tol: float = 1e-10) -> FloatArray:
+    """Orthonormal kernel H = [h_1 ... h_r] of A^T, m x (m - rank) (eqs. 6-7): A^T h_k = 0."""
+    _, s, Vt = np.linalg.svd(AT, full_matrices=True)
+    rank = int(np.sum(s > rank_tol * s[0])) if s.size and s[0] > 0 else 0
+    return Vt[rank:].T.copy()
