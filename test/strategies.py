@@ -1,0 +1,113 @@
+"""Random CDPR geometries, force limits and wrenches for the property tests.
+
+Everything is generated from a numpy Generator, so hypothesis only has to draw a seed and
+a few sizes; failures print the seed and reproduce exactly. The structure matrices are
+physical ones (built with the independent reference geometry in ``references``), not
+arbitrary random matrices.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from hypothesis import strategies as st
+from references import structure_matrix_ref
+
+SPACE_DIM = {2: 2, 3: 2, 6: 3}
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One force-distribution problem A^T f = -w, lo <= f <= hi."""
+
+    AT: np.ndarray
+    w: np.ndarray
+    lo: np.ndarray
+    hi: np.ndarray
+    seed: int = -1
+
+    @property
+    def n(self) -> int:
+        return self.AT.shape[0]
+
+    @property
+    def m(self) -> int:
+        return self.AT.shape[1]
+
+    def __repr__(self) -> str:  # short, for hypothesis falsifying examples
+        return f"Problem(n={self.n}, m={self.m}, seed={self.seed})"
+
+
+def random_robot(rng: np.random.Generator, dof: int, m: int):
+    """(b, p, x): base anchors around the origin, platform anchors, a pose near the centre."""
+    d = SPACE_DIM[dof]
+    if d == 2:
+        ang = rng.uniform(0.0, 2.0 * np.pi, m)
+        rad = rng.uniform(1.0, 3.0, m)
+        b = np.c_[rad * np.cos(ang), rad * np.sin(ang)]
+    else:
+        u = rng.normal(size=(m, 3))
+        b = 2.0 * u / np.linalg.norm(u, axis=1, keepdims=True) * rng.uniform(1.0, 1.5, (m, 1))
+    if dof == 2:
+        p = np.zeros((m, 2))
+        x = rng.uniform(-0.4, 0.4, 2)
+    elif dof == 3:
+        p = rng.uniform(-0.3, 0.3, (m, 2))
+        x = np.r_[rng.uniform(-0.3, 0.3, 2), rng.uniform(-0.5, 0.5)]
+    else:
+        p = rng.uniform(-0.2, 0.2, (m, 3))
+        x = np.r_[rng.uniform(-0.3, 0.3, 3), rng.uniform(-0.4, 0.4, 3)]
+    return b, p, x
+
+
+def random_AT(rng: np.random.Generator, n: int, m: int) -> np.ndarray:
+    b, p, x = random_robot(rng, n, m)
+    return structure_matrix_ref(n, b, p, x)
+
+
+def random_limits(rng: np.random.Generator, m: int, per_cable: bool = True):
+    if per_cable:
+        lo = rng.uniform(1.0, 50.0, m)
+        hi = lo + rng.uniform(50.0, 1000.0, m)
+    else:
+        lo = np.full(m, rng.uniform(1.0, 50.0))
+        hi = lo + rng.uniform(50.0, 1000.0)
+    return lo, hi
+
+
+def random_wrench(rng, AT, lo, hi, spread: float = 0.4) -> np.ndarray:
+    """w = -A^T f_true with f_true uniform in the box widened by spread*(hi-lo) per side:
+    a mix of feasible and infeasible wrenches, many of them near the WFW boundary."""
+    width = hi - lo
+    f_true = rng.uniform(lo - spread * width, hi + spread * width)
+    return -(AT @ f_true)
+
+
+def make_problem(seed: int, n: int, m: int, spread: float = 0.4) -> Problem:
+    rng = np.random.default_rng(seed)
+    AT = random_AT(rng, n, m)
+    lo, hi = random_limits(rng, m, per_cable=bool(rng.integers(2)))
+    return Problem(AT, random_wrench(rng, AT, lo, hi, spread), lo, hi, seed)
+
+
+seeds = st.integers(min_value=0, max_value=2**32 - 1)
+
+
+@st.composite
+def problems(
+    draw,
+    dofs: tuple[int, ...] = (2, 3, 6),
+    r_min: int = 0,
+    r_max: int = 6,
+    m_min: int = 2,
+    m_max: int = 12,
+    spread: float = 0.4,
+) -> Problem:
+    """A random physical problem with n in dofs and m = n + r within the given ranges."""
+    n = draw(st.sampled_from(dofs))
+    lo_m, hi_m = max(m_min, n + r_min, 1), min(m_max, n + r_max)
+    if lo_m > hi_m:
+        lo_m = hi_m = max(m_min, min(m_max, n + r_max))
+    m = draw(st.integers(lo_m, hi_m))
+    return make_problem(draw(seeds), n, m, spread)

@@ -1,0 +1,261 @@
+"""Robot YAML files: the shipped robots load; malformed files fail at load time with a
+ConfigError whose message names the offending key (and the file)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from cdpr_force_node.errors import ConfigError
+from cdpr_force_node.geometry import structure_matrix
+from cdpr_force_node.robot import load_robot
+
+ROBOT_DIR = Path(__file__).resolve().parents[1] / "config" / "robots"
+SHIPPED = sorted(ROBOT_DIR.glob("*.yaml"))
+
+PLANAR = {
+    "name": "sq",
+    "dof": 2,
+    "base_anchors": [[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]],
+    "f_min": 5.0,
+    "f_max": 150.0,
+    "mass": 1.0,
+}
+SPATIAL = {
+    "name": "sp",
+    "dof": 6,
+    "base_anchors": [
+        [-2, 1.5, 2],
+        [2, 1.5, 2],
+        [2, -1.5, 2],
+        [-2, -1.5, 2],
+        [-2, 1.5, 0],
+        [2, 1.5, 0],
+        [2, -1.5, 0],
+        [-2, -1.5, 0],
+    ],
+    "platform_anchors": [[-0.06, 0.06, 0], [0.06, 0.06, 0], [0.06, -0.06, 0], [-0.06, -0.06, 0]]
+    * 2,
+    "f_min": 10.0,
+    "f_max": 720.0,
+    "mass": 25.0,
+    "inertia": [[0.0352, 0, 0], [0, 0.0352, 0], [0, 0, 0.06]],
+}
+
+
+def _write(tmp_path: Path, data, name="robot.yaml") -> Path:
+    path = tmp_path / name
+    path.write_text(data if isinstance(data, str) else yaml.safe_dump(data))
+    return path
+
+
+def _variant(base: dict, **changes) -> dict:
+    d = {k: v for k, v in base.items()}
+    for k, v in changes.items():
+        if v is _DROP:
+            d.pop(k)
+        else:
+            d[k] = v
+    return d
+
+
+_DROP = object()
+
+
+def test_there_are_shipped_robots():
+    assert len(SHIPPED) >= 5
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
+def test_shipped_robot_loads_with_the_values_of_its_file(path):
+    raw = yaml.safe_load(path.read_text())
+    rob = load_robot(path)
+    b = np.asarray(raw["base_anchors"], float)
+    assert rob.name == raw["name"] and rob.dof == raw["dof"] == rob.n
+    assert rob.m == b.shape[0]
+    np.testing.assert_array_equal(rob.b, b)
+    if "platform_anchors" in raw:
+        np.testing.assert_array_equal(rob.p, np.asarray(raw["platform_anchors"], float))
+    else:
+        assert np.all(rob.p == 0.0)
+    np.testing.assert_array_equal(rob.f_min, np.broadcast_to(raw["f_min"], (rob.m,)))
+    np.testing.assert_array_equal(rob.f_max, np.broadcast_to(raw["f_max"], (rob.m,)))
+    assert np.all(rob.f_min < rob.f_max) and rob.mass == raw["mass"] > 0
+    # the structure matrix exists and has full rank at the centre of the workspace
+    centre = np.zeros(rob.pose_size)
+    ws = np.asarray(raw["workspace"], float)
+    centre[: ws.shape[0]] = ws.mean(axis=1)
+    AT = structure_matrix(rob, centre)
+    assert AT.shape == (rob.n, rob.m)
+    assert np.linalg.matrix_rank(AT) == min(rob.n, rob.m)
+
+
+def test_paper_planar_3_is_paper_r1_frame_without_its_broken_cable():
+    r4 = load_robot(ROBOT_DIR / "paper_r1_frame.yaml")
+    r3 = load_robot(ROBOT_DIR / "paper_planar_3.yaml")
+    np.testing.assert_array_equal(r3.b, r4.b[[0, 2, 3]])
+    r5 = load_robot(ROBOT_DIR / "paper_r2_frame.yaml")
+    r4b = load_robot(ROBOT_DIR / "paper_planar_4.yaml")
+    np.testing.assert_array_equal(r4b.b, r5.b[[0, 2, 3, 4]])
+
+
+def test_valid_minimal_files_load(tmp_path):
+    rob = load_robot(_write(tmp_path, PLANAR))
+    assert rob.m == 4 and rob.dof == 2
+    np.testing.assert_array_equal(rob.gravity, [0.0, -9.81])
+    rob6 = load_robot(_write(tmp_path, SPATIAL, "s.yaml"))
+    assert rob6.m == 8 and rob6.dof == 6
+
+
+BAD_PLANAR = [
+    ("missing name", _variant(PLANAR, name=_DROP), "name"),
+    ("missing dof", _variant(PLANAR, dof=_DROP), "dof"),
+    ("missing base_anchors", _variant(PLANAR, base_anchors=_DROP), "base_anchors"),
+    ("missing f_min", _variant(PLANAR, f_min=_DROP), "f_min"),
+    ("missing f_max", _variant(PLANAR, f_max=_DROP), "f_max"),
+    ("missing mass", _variant(PLANAR, mass=_DROP), "mass"),
+    ("unknown key", _variant(PLANAR, colour="red"), "colour"),
+    ("bad dof", _variant(PLANAR, dof=4), "dof"),
+    (
+        "anchors 3-D for planar",
+        _variant(PLANAR, base_anchors=[[0, 0, 0], [1, 0, 0]]),
+        "base_anchors",
+    ),
+    ("ragged anchors", _variant(PLANAR, base_anchors=[[0, 0], [1]]), "base_anchors"),
+    ("empty anchors", _variant(PLANAR, base_anchors=[]), "base_anchors"),
+    ("text anchors", _variant(PLANAR, base_anchors=[["a", 0], [1, 0]]), "base_anchors"),
+    ("fmin == fmax", _variant(PLANAR, f_min=150.0), "f_min"),
+    ("fmin > fmax", _variant(PLANAR, f_min=200.0), "f_min"),
+    ("fmin > fmax one cable", _variant(PLANAR, f_min=[5, 5, 160, 5]), "f_min"),
+    ("negative fmin", _variant(PLANAR, f_min=-1.0), "f_min"),
+    ("fmax inf", _variant(PLANAR, f_max=float("inf")), "f_max"),
+    ("mass zero", _variant(PLANAR, mass=0.0), "mass"),
+    ("mass text", _variant(PLANAR, mass="heavy"), "mass"),
+    (
+        "coincident anchors",
+        _variant(PLANAR, base_anchors=[[0, 0], [1, 0], [1, 0], [0, 1]]),
+        "base_anchors",
+    ),
+    (
+        "platform anchors on a point mass",
+        _variant(PLANAR, platform_anchors=[[0.1, 0]] * 4),
+        "platform_anchors",
+    ),
+    ("gravity wrong length", _variant(PLANAR, gravity=[0, 0, -9.81]), "gravity"),
+    ("workspace ragged", _variant(PLANAR, workspace=[[0, 1], [0]]), "workspace"),
+]
+
+
+@pytest.mark.parametrize(
+    ("data", "key"), [c[1:] for c in BAD_PLANAR], ids=[c[0] for c in BAD_PLANAR]
+)
+def test_bad_planar_file_fails_at_load_naming_the_key(tmp_path, data, key):
+    path = _write(tmp_path, data)
+    with pytest.raises(ConfigError, match=key) as err:
+        load_robot(path)
+    assert str(path) in str(err.value)
+
+
+NAN_CASES = [
+    (
+        "anchor",
+        "base_anchors: [[0, 0], [1, .nan], [1, 1]]\nf_min: 1\nf_max: 2\nmass: 1\n",
+        "base_anchors",
+    ),
+    ("f_min", "base_anchors: [[0, 0], [1, 0], [1, 1]]\nf_min: .nan\nf_max: 2\nmass: 1\n", "f_min"),
+    ("f_max", "base_anchors: [[0, 0], [1, 0], [1, 1]]\nf_min: 1\nf_max: .nan\nmass: 1\n", "f_max"),
+    ("mass", "base_anchors: [[0, 0], [1, 0], [1, 1]]\nf_min: 1\nf_max: 2\nmass: .nan\n", "mass"),
+    (
+        "gravity",
+        "base_anchors: [[0, 0], [1, 0], [1, 1]]\nf_min: 1\nf_max: 2\nmass: 1\ngravity: [0, .nan]\n",
+        "gravity",
+    ),
+]
+
+
+@pytest.mark.parametrize(("text", "key"), [c[1:] for c in NAN_CASES], ids=[c[0] for c in NAN_CASES])
+def test_nan_in_file_fails_at_load_naming_the_key(tmp_path, text, key):
+    path = _write(tmp_path, "name: x\ndof: 2\n" + text)
+    with pytest.raises(ConfigError, match=key):
+        load_robot(path)
+
+
+BAD_SPATIAL = [
+    (
+        "coincident base and platform anchors",
+        _variant(
+            SPATIAL,
+            platform_anchors=[[-0.06, 0.06, 0]] * 8,
+            base_anchors=[[-2, 1.5, 2]] * 2 + SPATIAL["base_anchors"][2:],
+        ),
+        "coincident",
+    ),
+    (
+        "platform anchors wrong count",
+        _variant(SPATIAL, platform_anchors=[[0, 0, 0]] * 7),
+        "platform_anchors",
+    ),
+    ("platform anchors 2-D", _variant(SPATIAL, platform_anchors=[[0, 0]] * 8), "platform_anchors"),
+    ("missing inertia", _variant(SPATIAL, inertia=_DROP), "inertia"),
+    ("inertia wrong shape", _variant(SPATIAL, inertia=[1.0, 1.0, 1.0]), "inertia"),
+    (
+        "inertia not positive definite",
+        _variant(SPATIAL, inertia=[[1, 0, 0], [0, -1, 0], [0, 0, 1]]),
+        "inertia",
+    ),
+    (
+        "inertia nan",
+        _variant(SPATIAL, inertia=[[1, 0, 0], [0, float("nan"), 0], [0, 0, 1]]),
+        "inertia",
+    ),
+]
+
+
+@pytest.mark.parametrize(
+    ("data", "key"), [c[1:] for c in BAD_SPATIAL], ids=[c[0] for c in BAD_SPATIAL]
+)
+def test_bad_spatial_file_fails_at_load_naming_the_key(tmp_path, data, key):
+    with pytest.raises(ConfigError, match=key):
+        load_robot(_write(tmp_path, data))
+
+
+def test_same_base_anchor_with_different_platform_anchors_is_allowed(tmp_path):
+    """Only base AND platform anchor together make two cables coincident."""
+    data = _variant(SPATIAL, base_anchors=[[-2, 1.5, 2]] * 2 + SPATIAL["base_anchors"][2:])
+    assert load_robot(_write(tmp_path, data)).m == 8
+
+
+@pytest.mark.parametrize("text", ["name: x\n dof: [2\n", "", "- 1\n- 2\n"])
+def test_unparsable_or_non_mapping_file_fails_at_load(tmp_path, text):
+    with pytest.raises(ConfigError):
+        load_robot(_write(tmp_path, text))
+
+
+def test_missing_file_fails_with_config_error(tmp_path):
+    with pytest.raises(ConfigError, match="cannot read"):
+        load_robot(tmp_path / "nope.yaml")
+
+
+WRONG_LIMIT_SHAPES = [
+    ("f_min too short", _variant(PLANAR, f_min=[5.0, 5.0, 5.0]), "f_min"),
+    ("f_max too long", _variant(PLANAR, f_max=[150.0] * 5), "f_max"),
+    ("f_min matrix", _variant(PLANAR, f_min=[[5.0, 5.0], [5.0, 5.0]]), "f_min"),
+    ("f_min text", _variant(PLANAR, f_min="abc"), "f_min"),
+]
+
+
+@pytest.mark.xfail(
+    strict=True,
+    reason="bug: robot._limits broadcasts f_min/f_max with numpy and lets numpy's ValueError "
+    "('operands could not be broadcast ...', 'could not convert string to float') escape "
+    "instead of a ConfigError naming the key (and load_robot then omits the file name)",
+)
+@pytest.mark.parametrize(
+    ("data", "key"), [c[1:] for c in WRONG_LIMIT_SHAPES], ids=[c[0] for c in WRONG_LIMIT_SHAPES]
+)
+def test_force_limits_of_wrong_length_fail_naming_the_key(tmp_path, data, key):
+    with pytest.raises(ConfigError, match=key):
+        load_robot(_write(tmp_path, data))
