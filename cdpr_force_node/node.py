@@ -1,0 +1,395 @@
+"""cdpr_force_node: the 2 kHz force controller, a thin ROS adapter around the core.
+
+Each cycle: take the latest platform state, compute the desired wrench (eqs. 14-15),
+distribute it over the intact cables (puncture <-> nearest corner, or another method by
+parameter) and publish the setpoint. Configuration (parameters, cable breaks) is applied
+only at cycle boundaries, by swapping immutable snapshots.
+"""
+
+from __future__ import annotations
+
+import array
+import math
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rclpy
+from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import SetParametersResult
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from std_msgs.msg import Float64MultiArray, MultiArrayDimension
+
+from cdpr_tools import topics
+from cdpr_tools.ros_params import check_value, declare_params
+
+from .distribution import ForceDistributor, Producer
+from .errors import CdprError
+from .geometry import structure_matrix
+from .params import FORCE_PARAMS, ForceParams
+from .robot import RobotModel, load_robot
+from .wrench import desired_wrench
+
+__all__ = ["ForceNode", "default_robot_file", "main"]
+
+_METHOD_NAMES = {p: p.name.lower() for p in Producer}
+
+
+def default_robot_file(name: str = "paper_r2_frame.yaml") -> str:
+    """The shipped robot file: from the source tree, or from share/cdpr_control when installed."""
+    here = Path(__file__).resolve().parent.parent / "config" / "robots" / name
+    if here.exists():
+        return str(here)
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        return str(Path(get_package_share_directory("cdpr_control")) / "config/robots" / name)
+    except Exception:
+        return str(here)
+
+
+class _Stats:
+    """Loop timing statistics, written by the tick, read by the diagnostics timer."""
+
+    def __init__(self) -> None:
+        self.cycles = 0
+        self.late = 0
+        self.last_t = 0.0
+        self.window_start = time.monotonic()
+        self.window_cycles = 0
+        self.max_period = 0.0
+        self.compute_sum = 0.0
+
+
+class ForceNode(Node):
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("cdpr_force_node", **kwargs)
+        self._specs = {s.name: s for s in FORCE_PARAMS()}
+        values = declare_params(self, list(self._specs.values()))
+        self.robot: RobotModel = load_robot(values["robot_file"] or default_robot_file())
+        if values["goal_pose"] and len(values["goal_pose"]) != self.robot.pose_size:
+            raise CdprError(
+                f"goal_pose has {len(values['goal_pose'])} entries, robot "
+                f"{self.robot.name} needs {self.robot.pose_size}"
+            )
+        self.rt_params = ForceParams.from_values(values)
+        self._values = values
+        self.distributor = self._make_distributor(self.rt_params, set())
+        self._next_distributor: ForceDistributor | None = None
+        self._broken: set[int] = set()
+        self._pending_breaks: list[int] = []
+        self.latest_state: tuple | None = None  # (x, x_dot, stamp_msg, rx_monotonic, intact)
+        self._stats = _Stats()
+        self._stale = True
+        self._last_producer = Producer.SAFE_HOLD
+        self._warn_t = 0.0
+
+        self.add_on_set_parameters_callback(self._on_set)
+        self.add_post_set_parameters_callback(self._post_set)
+
+        self.pub_setpoint = self.create_publisher(
+            WinchSetpoint, topics.SETPOINT.name, topics.SETPOINT.qos
+        )
+        self.pub_effort = self.create_publisher(
+            Float64MultiArray, topics.EFFORT_COMMANDS.name, topics.EFFORT_COMMANDS.qos
+        )
+        self.pub_diag = self.create_publisher(
+            DiagnosticArray, topics.DIAGNOSTICS.name, topics.DIAGNOSTICS.qos
+        )
+        self.create_subscription(PlatformState, topics.STATE.name, self._on_state, topics.STATE.qos)
+        self.create_subscription(
+            CableBreak, topics.CABLE_BREAK.name, self._on_break, topics.CABLE_BREAK.qos
+        )
+        self.create_timer(1.0, self._publish_diagnostics)
+
+        self._msg = WinchSetpoint()
+        self._effort = Float64MultiArray()
+        self._effort.layout.dim = [
+            MultiArrayDimension(label="cables", size=self.robot.m, stride=self.robot.m)
+        ]
+        self._running = True
+        self._thread: threading.Thread | None = None
+        if values["loop_mode"] == "timer":
+            self._timer = self.create_timer(1.0 / self.rt_params.control_rate, self.tick)
+        else:
+            self._thread = threading.Thread(target=self._loop, name="cdpr_force_loop", daemon=True)
+        self.get_logger().info(
+            f"robot {self.robot.name}: n={self.robot.n}, m={self.robot.m}, "
+            f"method={values['method']}, {self.rt_params.control_rate:.0f} Hz "
+            f"({values['loop_mode']} loop)"
+        )
+
+    def start(self) -> None:
+        if self._thread is not None:
+            self._thread.start()
+
+    def stop(self) -> None:
+        self._running = False
+        if self._thread is not None and self._thread.is_alive():
+            self._thread.join(timeout=1.0)
+
+    # ---- configuration ----------------------------------------------------------------
+    def _make_distributor(self, params: ForceParams, broken: set[int]) -> ForceDistributor:
+        lo = np.full(self.robot.m, params.f_min)
+        hi = np.full(self.robot.m, params.f_max)
+        dist = ForceDistributor(self.robot.n, lo, hi, params.config)
+        for i in sorted(broken):
+            dist.remove_cable(i)
+        return dist
+
+    def _on_set(self, params: list) -> SetParametersResult:
+        """Validate only; no side effects (rclpy applies the values after this)."""
+        merged = dict(self._values)
+        for p in params:
+            spec = self._specs.get(p.name)
+            if spec is None:
+                continue
+            reason = check_value(spec, p.value)
+            if reason:
+                return SetParametersResult(successful=False, reason=reason)
+            merged[p.name] = p.value
+        if merged["f_min"] >= merged["f_max"]:
+            return SetParametersResult(
+                successful=False,
+                reason=f"f_min ({merged['f_min']} N) must be < f_max ({merged['f_max']} N)",
+            )
+        if len(merged["goal_pose"]) != self.robot.pose_size:
+            return SetParametersResult(
+                successful=False,
+                reason=f"goal_pose needs {self.robot.pose_size} entries for robot "
+                f"{self.robot.name} (dof {self.robot.dof}), got {len(merged['goal_pose'])}",
+            )
+        try:
+            new = ForceParams.from_values(merged)
+            self._make_distributor(new, set())
+        except (CdprError, ValueError) as err:
+            return SetParametersResult(successful=False, reason=str(err))
+        return SetParametersResult(successful=True)
+
+    def _post_set(self, params: list) -> None:
+        """Build the new snapshot off the real-time path; the tick swaps it in."""
+        for p in params:
+            if p.name in self._specs:
+                self._values[p.name] = p.value
+        new = ForceParams.from_values(self._values)
+        self._next_distributor = self._make_distributor(new, set(self._broken))
+        self.rt_params = new
+
+    # ---- subscriptions ----------------------------------------------------------------
+    def _on_state(self, msg: PlatformState) -> None:
+        rob = self.robot
+        try:
+            if msg.dof != rob.dof or len(msg.cable_intact) not in (0, rob.m):
+                raise CdprError(
+                    f"state of a dof-{msg.dof} robot with {len(msg.cable_intact)} "
+                    f"cables; this node runs {rob.name} (dof {rob.dof}, m {rob.m})"
+                )
+            pos, lin = msg.pose.position, msg.twist.linear
+            if rob.dof == 2:
+                x = np.array([pos.x, pos.y])
+                xd = np.array([lin.x, lin.y])
+            elif rob.dof == 3:
+                x = np.array([pos.x, pos.y, msg.rpy[2]])
+                xd = np.array([lin.x, lin.y, msg.rpy_rate[2]])
+            else:
+                x = np.array([pos.x, pos.y, pos.z, *msg.rpy])
+                xd = np.array([lin.x, lin.y, lin.z, *msg.rpy_rate])
+            if x.shape != (rob.pose_size,) or xd.shape != (rob.pose_size,):
+                raise CdprError("state rpy/rpy_rate have the wrong length")
+            if not (np.all(np.isfinite(x)) and np.all(np.isfinite(xd))):
+                raise CdprError("state contains NaN or Inf")
+        except (CdprError, IndexError) as err:
+            self._warn(f"dropped platform state: {err}")
+            return
+        intact = tuple(msg.cable_intact)
+        self.latest_state = (x, xd, msg.header.stamp, time.monotonic(), intact)
+
+    def _on_break(self, msg: CableBreak) -> None:
+        if msg.cable_index >= self.robot.m:
+            self._warn(
+                f"cable break for unknown cable index {msg.cable_index} "
+                f"(robot has 0..{self.robot.m - 1}); ignored"
+            )
+            return
+        self.get_logger().warn(f"cable {msg.cable_index} broke ({msg.reason}): removing it")
+        self._pending_breaks.append(int(msg.cable_index))
+
+    def _warn(self, text: str) -> None:
+        now = time.monotonic()
+        if now - self._warn_t > 1.0:
+            self._warn_t = now
+            self.get_logger().warn(text)
+
+    # ---- the real-time path -----------------------------------------------------------
+    def _loop(self) -> None:
+        """Dedicated loop thread with absolute deadlines (no drift, no catch-up bursts)."""
+        period = 1.0 / self.rt_params.control_rate
+        deadline = time.monotonic()
+        while self._running and rclpy.ok(context=self.context):
+            self.tick()
+            period = 1.0 / self.rt_params.control_rate
+            deadline += period
+            delay = deadline - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+            elif delay < -period:  # far behind: resynchronise instead of bursting
+                deadline = time.monotonic()
+
+    def tick(self) -> None:
+        """One control cycle. # called from the 2 kHz tick"""
+        t0 = time.monotonic()
+        self._apply_pending()
+        params = self.rt_params
+        state = self.latest_state
+        dist = self.distributor
+        stale = state is None or (t0 - state[3]) > params.stale_timeout
+        self._stale = stale
+        w = np.zeros(self.robot.n)
+        if stale:
+            forces, producer, met, residual = self._safe_hold(dist), Producer.SAFE_HOLD, False, w
+        else:
+            x, xd = state[0], state[1]
+            try:
+                AT = structure_matrix(self.robot, x)
+                w = desired_wrench(self.robot, x, xd, params.goal_pose, params.gains)
+                res = dist.compute(AT, w)
+                forces, producer, met, residual = (
+                    res.forces,
+                    res.producer,
+                    res.wrench_met,
+                    (res.residual),
+                )
+            except CdprError:
+                forces, producer, met, residual = (
+                    self._safe_hold(dist),
+                    Producer.SAFE_HOLD,
+                    (False),
+                    w,
+                )
+        compute = time.monotonic() - t0
+        self._publish(forces, producer, met, w, residual, compute, state)
+        self._account(t0, compute, producer)
+
+    def _apply_pending(self) -> None:
+        # called from the 2 kHz tick
+        nd = self._next_distributor
+        if nd is not None:
+            self._next_distributor = None
+            for i in self._broken:
+                if nd.active[i]:
+                    nd.remove_cable(i)
+            self.distributor = nd
+        state = self.latest_state
+        if state is not None and state[4]:
+            for i, ok in enumerate(state[4]):
+                if not ok and i not in self._broken:
+                    self._pending_breaks.append(i)
+        while self._pending_breaks:
+            i = self._pending_breaks.pop()
+            if i not in self._broken:
+                self._broken.add(i)
+                self.distributor.remove_cable(i)
+
+    def _safe_hold(self, dist: ForceDistributor) -> np.ndarray:
+        # called from the 2 kHz tick
+        return np.where(dist.active, dist.f_min, 0.0)
+
+    def _publish(self, forces, producer, met, w, residual, compute, state) -> None:
+        # called from the 2 kHz tick
+        msg = self._msg
+        now_ns = time.time_ns()
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(now_ns, 1_000_000_000)
+        msg.header.frame_id = "base"
+        if state is not None:
+            msg.state_stamp = state[2]
+        fa = array.array("d", forces.tobytes())
+        msg.forces = fa
+        msg.cable_active = self.distributor.active.tolist()
+        msg.method = int(producer)
+        msg.method_name = _METHOD_NAMES[producer]
+        msg.wrench_met = bool(met)
+        msg.desired_wrench = array.array("d", w.tobytes())
+        msg.achieved_wrench = array.array("d", (w - residual).tobytes())
+        msg.residual_norm = float(math.sqrt(float(residual @ residual)))
+        msg.compute_time = compute
+        msg.cycle = self._stats.cycles
+        self.pub_setpoint.publish(msg)
+        self._effort.data = fa
+        self.pub_effort.publish(self._effort)
+
+    def _account(self, t0: float, compute: float, producer: Producer) -> None:
+        # called from the 2 kHz tick
+        st = self._stats
+        if st.cycles:
+            period = t0 - st.last_t
+            if period > 1.5 / self.rt_params.control_rate:
+                st.late += 1
+            st.max_period = max(st.max_period, period)
+        st.last_t = t0
+        st.cycles += 1
+        st.window_cycles += 1
+        st.compute_sum += compute
+        self._last_producer = producer
+
+    def _publish_diagnostics(self) -> None:
+        st = self._stats
+        now = time.monotonic()
+        span = max(now - st.window_start, 1e-9)
+        rate = st.window_cycles / span
+        mean_compute = st.compute_sum / max(st.window_cycles, 1)
+        status = DiagnosticStatus(name="cdpr_force_node: control loop", hardware_id=self.robot.name)
+        target = self.rt_params.control_rate
+        if self._stale:
+            status.level, status.message = DiagnosticStatus.WARN, "stale state: holding f_min"
+        elif rate < 0.95 * target:
+            status.level, status.message = DiagnosticStatus.WARN, f"rate {rate:.0f} Hz < target"
+        else:
+            status.level, status.message = DiagnosticStatus.OK, "ok"
+        status.values = [
+            KeyValue(key="rate_hz", value=f"{rate:.1f}"),
+            KeyValue(key="target_rate_hz", value=f"{target:.1f}"),
+            KeyValue(key="cycles", value=str(st.cycles)),
+            KeyValue(key="late_cycles", value=str(st.late)),
+            KeyValue(key="max_period_s", value=f"{st.max_period:.6f}"),
+            KeyValue(key="mean_compute_s", value=f"{mean_compute:.6f}"),
+            KeyValue(key="method", value=_METHOD_NAMES[self._last_producer]),
+            KeyValue(key="stale_state", value=str(self._stale).lower()),
+            KeyValue(key="broken_cables", value=str(sorted(self._broken))),
+        ]
+        arr = DiagnosticArray(status=[status])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self.pub_diag.publish(arr)
+        st.window_start, st.window_cycles, st.compute_sum, st.max_period = now, 0, 0.0, 0.0
+
+
+def main(args: list[str] | None = None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = ForceNode()
+        if node.get_parameter("executor").value == "events":
+            from rclpy.experimental import EventsExecutor
+
+            executor = EventsExecutor()
+        else:
+            executor = SingleThreadedExecutor()
+        executor.add_node(node)
+        node.start()
+        # EventsExecutor.spin() of the Jazzy 7.1.5 wheel runs no callbacks here; spin_once does.
+        while rclpy.ok(context=node.context):
+            executor.spin_once(timeout_sec=0.1)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.stop()
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()

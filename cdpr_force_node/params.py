@@ -1,0 +1,108 @@
+"""The force node's parameters as one table, and the immutable snapshot the tick reads.
+
+Plain Python: the ROS adapter (node.py) turns the table into declared parameters.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numpy.typing import NDArray
+
+from .distribution import DistributorConfig, FeasibleMethod, Method
+from .wrench import FieldGains
+
+__all__ = ["FEASIBLE_METHODS", "FORCE_PARAMS", "LOOP_MODES", "METHODS", "ForceParams"]
+
+METHODS = tuple(m.value for m in Method)
+FEASIBLE_METHODS = tuple(m.value for m in FeasibleMethod)
+LOOP_MODES = ("thread", "timer")
+
+
+@dataclass(frozen=True)
+class ForceParams:
+    """Snapshot of every tunable the 2 kHz tick uses (swapped in whole, never mutated)."""
+
+    control_rate: float
+    stale_timeout: float
+    goal_pose: NDArray[np.float64]
+    gains: FieldGains
+    config: DistributorConfig
+    f_min: float
+    f_max: float
+
+    @staticmethod
+    def from_values(v: dict) -> ForceParams:
+        return ForceParams(
+            control_rate=float(v["control_rate"]),
+            stale_timeout=float(v["stale_timeout"]),
+            goal_pose=np.asarray(v["goal_pose"], dtype=float),
+            gains=FieldGains(
+                zeta=v["zeta"],
+                rho0=v["rho0"],
+                Dp=v["Dp"],
+                zeta_rot=v["zeta_rot"],
+                rho0_rot=v["rho0_rot"],
+                Dp_rot=v["Dp_rot"],
+            ),
+            config=DistributorConfig(
+                method=Method(v["method"]),
+                feasible_method=FeasibleMethod(v["feasible_method"]),
+                p=float(v["p"]),
+                D1=float(v["qp_D1"]),
+                D2=float(v["qp_D2"]),
+            ),
+            f_min=float(v["f_min"]),
+            f_max=float(v["f_max"]),
+        )
+
+
+def _spec():  # built lazily so the maths package does not import rclpy at import time
+    from cdpr_tools.ros_params import ParamSpec as S
+
+    return (
+        S("robot_file", "string", "", "robot description YAML (config/robots/*.yaml); "
+          "empty: the package's paper_r2_frame.yaml", unit="path", read_only=True),
+        S("control_rate", "double", 2000.0, "force distribution rate", unit="Hz",
+          low=1.0, high=10000.0),
+        S("loop_mode", "string", "thread", "'thread': dedicated loop with absolute deadlines; "
+          "'timer': an rclpy timer on the executor", choices=LOOP_MODES, read_only=True),
+        S("executor", "string", "events", "rclpy executor for subscriptions and services",
+          choices=("events", "single"), read_only=True),
+        S("method", "string", "auto", "force distribution: auto = feasible method, nearest "
+          "corner outside the WFW; auto_qp = feasible method, slack QP outside; or one method "
+          "always", choices=METHODS),
+        S("feasible_method", "string", "puncture", "feasibility check and feasible solution "
+          "used by auto/auto_qp", choices=FEASIBLE_METHODS),
+        S("p", "double", 20.0, "nearest-corner exponent p of g_j = (L/d_j)^p (eq. 12)",
+          low=0.0, high=1.0e6, low_open=True),
+        S("f_min", "double", 5.0, "minimum cable force (all cables)", unit="N", low=0.0,
+          high=1.0e6),
+        S("f_max", "double", 150.0, "maximum cable force (all cables), must exceed f_min",
+          unit="N", low=0.0, high=1.0e6, low_open=True),
+        S("goal_pose", "double_array", [0.75, 0.75], "goal pose of the attractive field: "
+          "[x, y] (dof 2), [x, y, theta] (dof 3), [x, y, z, roll, pitch, yaw] (dof 6)",
+          unit="m, rad"),
+        S("zeta", "double", 400.0, "attractive field scaling zeta (eq. 14)", unit="N/m",
+          low=0.0, high=1.0e7),
+        S("rho0", "double", 0.2, "quadratic-to-conic switch distance rho0 (eq. 14)", unit="m",
+          low=0.0, high=100.0, low_open=True),
+        S("Dp", "double", 110.0, "translational damping D_p (eq. 15)", unit="N s/m", low=0.0,
+          high=1.0e6),
+        S("zeta_rot", "double", 20.0, "rotational field scaling (rigid bodies)", unit="N m/rad",
+          low=0.0, high=1.0e6),
+        S("rho0_rot", "double", 0.2, "rotational conic switch (rigid bodies)", unit="rad",
+          low=0.0, high=10.0, low_open=True),
+        S("Dp_rot", "double", 4.0, "rotational damping (rigid bodies)", unit="N m s/rad",
+          low=0.0, high=1.0e5),
+        S("qp_D1", "double", 1.0, "slack QP weight D1 on the wrench error (eq. 10)",
+          unit="1/N^2", low=0.0, high=1.0e9, low_open=True),
+        S("qp_D2", "double", 1.0e-3, "slack QP weight D2 on the deviation from the box centre",
+          unit="1/N^2", low=0.0, high=1.0e9, low_open=True),
+        S("stale_timeout", "double", 0.05, "no state for this long: hold f_min and report "
+          "stale", unit="s", low=0.0, high=10.0, low_open=True),
+    )  # fmt: skip
+
+
+FORCE_PARAMS = _spec
