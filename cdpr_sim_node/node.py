@@ -1,0 +1,595 @@
+"""ROS 2 node ``cdpr_sim_node``: steps the platform dynamics at 1 kHz and publishes its state.
+
+A thin adapter around :mod:`cdpr_sim_node.dynamics` (eq. 4, Euler–Cromer, section 4.1):
+
+* subscribes ``SETPOINT`` (cdpr_msgs/WinchSetpoint): the latest valid forces are applied
+  (zero-order hold); a malformed message is dropped with a throttled warning;
+* subscribes ``REQUEST_BREAK`` (std_msgs/UInt16): breaks that cable at the next step;
+* publishes ``STATE`` (cdpr_msgs/PlatformState) every ``publish_every`` steps and
+  ``CABLE_BREAK`` (cdpr_msgs/CableBreak, reliable + transient local) once per broken cable.
+
+Timing: a dedicated stepping thread sleeps to absolute deadlines t0 + k dt / realtime_factor
+(monotonic clock), so lateness does not accumulate; when it falls behind it steps without
+sleeping to catch up, and re-anchors after ``_MAX_LAG_S``. State stamps are simulated time:
+the wall clock at start plus exactly round(dt * 1e9) ns per step.
+
+Before the first valid setpoint arrives the node either holds the platform fixed at its
+initial state (``hold_until_first_setpoint`` true, the default: the run does not depend on
+which process starts first) or lets it hang in the minimum tensions f_min of the intact
+cables. While held, the step counter and the stamps advance but simulated motion time does
+not: ``break_time`` is measured in motion time (from the release), ``max_duration`` in steps
+since the node started.
+"""
+
+from __future__ import annotations
+
+import array
+import math
+import threading
+import time
+from collections import deque
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import rclpy
+from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
+from numpy.typing import NDArray
+from rcl_interfaces.msg import (
+    FloatingPointRange,
+    IntegerRange,
+    ParameterDescriptor,
+    SetParametersResult,
+)
+from rclpy.exceptions import InvalidParameterValueException
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from std_msgs.msg import UInt16
+
+from cdpr_force_node.errors import CdprError, ConfigError
+from cdpr_force_node.robot import RobotModel, load_robot
+from cdpr_tools.topics import CABLE_BREAK, REQUEST_BREAK, SETPOINT, STATE
+
+from .dynamics import (
+    SimState,
+    angular_kinematics,
+    break_cable,
+    euler_cromer_step,
+    initial_state,
+    quaternion_from_rpy,
+)
+
+__all__ = ["PARAMS", "ParamSpec", "Params", "SimNode", "check_params", "main"]
+
+FloatArray = NDArray[np.float64]
+
+PACKAGE = "cdpr_control"
+DEFAULT_ROBOT = "config/robots/paper_r2_frame.yaml"
+_REPO_ROOT = Path(__file__).resolve().parents[1]
+_MAX_LAG_S = 0.05  # behind schedule by more than this: give up catching up, re-anchor
+_WARN_PERIOD_S = 1.0  # throttle of warnings about bad messages
+_RING_MASK = (1 << 16) - 1  # lateness ring buffer: last 65536 steps
+
+
+def _share_dir() -> Path | None:
+    try:
+        from ament_index_python.packages import (
+            PackageNotFoundError,
+            get_package_share_directory,
+        )
+    except ImportError:
+        return None
+    try:
+        return Path(get_package_share_directory(PACKAGE))
+    except PackageNotFoundError:
+        return None
+
+
+def resolve_robot_file(value: str) -> Path:
+    """Path of a robot YAML: absolute, relative to the cwd, the package share dir or the repo.
+
+    A bare name such as ``ipanema1`` means ``config/robots/ipanema1.yaml``.
+    """
+    if not value:
+        value = DEFAULT_ROBOT
+    if "/" not in value and not value.endswith((".yaml", ".yml")):
+        value = f"config/robots/{value}.yaml"
+    path = Path(value).expanduser()
+    if path.is_absolute():
+        return path
+    roots = [Path.cwd(), _share_dir(), _REPO_ROOT]
+    for root in roots:
+        if root is not None and (root / path).is_file():
+            return root / path
+    return path
+
+
+def _default_robot_file() -> str:
+    return str(resolve_robot_file(DEFAULT_ROBOT))
+
+
+# ------------------------------------------------------------------------- parameters
+
+
+@dataclass(frozen=True)
+class ParamSpec:
+    """One parameter: ``default`` is a value, or a Parameter.Type for "unset" (robot default)."""
+
+    name: str
+    default: Any
+    description: str
+    read_only: bool = False
+    range: tuple[float, float] | None = None
+
+    def descriptor(self) -> ParameterDescriptor:
+        """ParameterDescriptor with description, read_only and the range of the spec."""
+        d = ParameterDescriptor(description=self.description, read_only=self.read_only)
+        if self.range is None:
+            return d
+        lo, hi = self.range
+        if isinstance(self.default, int) and not isinstance(self.default, bool):
+            d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
+        else:
+            d.floating_point_range = [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
+        return d
+
+
+PARAMS: tuple[ParamSpec, ...] = (
+    ParamSpec(
+        "robot_file",
+        _default_robot_file(),
+        "Robot YAML [path]: absolute, relative to cwd/share/repo, or a name in config/robots",
+        read_only=True,
+    ),
+    ParamSpec(
+        "initial_pose",
+        Parameter.Type.DOUBLE_ARRAY,
+        "Initial pose x0 [m, rad]: [x, y] | [x, y, theta] | [x, y, z, roll, pitch, yaw]; "
+        "unset or [] = centre of the robot's workspace box, zero orientation",
+        read_only=True,
+    ),
+    ParamSpec(
+        "initial_velocity",
+        Parameter.Type.DOUBLE_ARRAY,
+        "Initial pose rate [m/s, rad/s] (RPY rates for dof 6); unset or [] = at rest",
+        read_only=True,
+    ),
+    ParamSpec(
+        "step_size",
+        0.001,
+        "Integration step dt [s] (paper section 4.1: 1 ms)",
+        read_only=True,
+        range=(1e-5, 0.01),
+    ),
+    ParamSpec(
+        "realtime_factor",
+        1.0,
+        "Simulated seconds per wall-clock second [-]; 1.0 = real time",
+        range=(0.01, 100.0),
+    ),
+    ParamSpec(
+        "break_time",
+        -1.0,
+        "Scheduled break of cable break_cable at this motion time [s] (from the release of "
+        "the hold); negative = never",
+        range=(-1.0e9, 1.0e9),
+    ),
+    ParamSpec(
+        "break_cable",
+        1,
+        "Zero-based index of the cable of the scheduled break [-]",
+        range=(0, 65535),
+    ),
+    ParamSpec(
+        "publish_every",
+        1,
+        "Publish the platform state every this many steps [-]",
+        range=(1, 10000),
+    ),
+    ParamSpec(
+        "max_duration",
+        0.0,
+        "Stop the node after this much simulated time since start [s]; 0 = run forever",
+        range=(0.0, 1.0e9),
+    ),
+    ParamSpec(
+        "hold_until_first_setpoint",
+        True,
+        "Hold the platform fixed until the first valid setpoint (true) or hang it in f_min "
+        "of the intact cables (false) [-]",
+        read_only=True,
+    ),
+    ParamSpec(
+        "frame_id",
+        "base",
+        "header.frame_id of published messages, the base frame B [-]",
+        read_only=True,
+    ),
+)
+_SPECS = {s.name: s for s in PARAMS}
+
+
+@dataclass(frozen=True)
+class Params:
+    """Validated parameter values the stepping thread reads (swapped in whole)."""
+
+    robot_file: str
+    initial_pose: tuple[float, ...]
+    initial_velocity: tuple[float, ...]
+    step_size: float
+    realtime_factor: float
+    break_time: float
+    break_cable: int
+    publish_every: int
+    max_duration: float
+    hold_until_first_setpoint: bool
+    frame_id: str
+
+    @classmethod
+    def from_values(cls, values: Mapping[str, Any]) -> Params:
+        return cls(
+            **{
+                k: (tuple(v) if isinstance(v, list | tuple | array.array) else v)
+                for k, v in values.items()
+            }
+        )
+
+
+def default_pose(robot: RobotModel) -> FloatArray:
+    """Centre of the robot's workspace box (else of its base anchors), zero orientation."""
+    centre = robot.workspace.mean(axis=1) if robot.workspace is not None else robot.b.mean(axis=0)
+    x = np.zeros(robot.pose_size)
+    x[: centre.size] = centre
+    return x
+
+
+def _check_vector(value: Any, robot: RobotModel, what: str, pose: bool) -> str | None:
+    if value is None or len(value) == 0:
+        return None
+    arr = np.asarray(value, dtype=float)
+    if arr.shape != (robot.pose_size,):
+        return (
+            f"{what} has {arr.size} entries; robot {robot.name} (dof {robot.dof}) "
+            f"needs {robot.pose_size}"
+        )
+    if not np.all(np.isfinite(arr)):
+        return f"{what} contains NaN or Inf: {list(arr)}"
+    if pose:
+        try:
+            initial_state(robot, arr)
+        except CdprError as err:
+            return f"{what} {list(arr)} is not a valid pose: {err}"
+    return None
+
+
+def check_params(values: Mapping[str, Any], robot: RobotModel | None) -> str | None:
+    """Reason why these parameter values are invalid, or None. Checks only the given keys.
+
+    Ranges come from the spec table (rclpy enforces them too; this keeps the check complete
+    for callers without rclpy, e.g. a params-file linter);
+    array sizes and the cable index are checked against ``robot`` when it is known.
+    """
+    for name, value in values.items():
+        spec = _SPECS.get(name)
+        if spec is None:
+            return f"unknown parameter '{name}'"
+        if (
+            spec.range is not None
+            and isinstance(value, float | int)
+            and not isinstance(value, bool)
+        ):
+            lo, hi = spec.range
+            if not math.isfinite(value) or not lo <= value <= hi:
+                return f"{name} = {value} must be finite and within [{lo}, {hi}]"
+    if robot is None:
+        return None
+    for name, pose in (("initial_pose", True), ("initial_velocity", False)):
+        if name in values and (reason := _check_vector(values[name], robot, name, pose)):
+            return reason
+    if "break_cable" in values and not 0 <= values["break_cable"] < robot.m:
+        return (
+            f"break_cable = {values['break_cable']} is unknown: robot {robot.name} has "
+            f"cables 0 .. {robot.m - 1}"
+        )
+    return None
+
+
+def _load(value: str) -> RobotModel:
+    return load_robot(resolve_robot_file(value))
+
+
+# ------------------------------------------------------------------------- the node
+
+
+class SimNode(Node):
+    """Simulated CDPR platform (see the module docstring)."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__("cdpr_sim_node", **kwargs)
+        self._values: dict[str, Any] = {}
+        self._robot: RobotModel | None = None
+        self.add_on_set_parameters_callback(self._on_set)
+        self.add_post_set_parameters_callback(self._post_set)
+        for spec in PARAMS:
+            self.declare_parameter(spec.name, spec.default, spec.descriptor())
+        robot = self._robot
+        if robot is None:  # pragma: no cover - robot_file is declared first
+            raise ConfigError("robot_file was not loaded")
+        reason = check_params(self._values, robot)
+        if reason:
+            raise ConfigError(reason)
+        self.robot = robot
+        self.rt_params = Params.from_values(self._values)
+        p = self.rt_params
+        x0 = np.array(p.initial_pose) if p.initial_pose else default_pose(robot)
+        v0 = np.array(p.initial_velocity) if p.initial_velocity else None
+        self.latest_state: SimState = initial_state(robot, x0, v0)
+        self.latest_command: FloatArray | None = None  # written by the setpoint callback
+        self._break_requests: deque[tuple[int, str]] = deque()
+        self._break_fired = False
+        self.step = 0
+        self.finished = threading.Event()
+        self._stop = threading.Event()
+        self._lateness = np.zeros(_RING_MASK + 1)  # ring buffer of wake-up lateness [s]
+        self._reanchors = 0
+        self._state_msg = self._new_state_msg()
+        self._pub_state = self.create_publisher(PlatformState, STATE.name, STATE.qos)
+        self._pub_break = self.create_publisher(CableBreak, CABLE_BREAK.name, CABLE_BREAK.qos)
+        self.create_subscription(WinchSetpoint, SETPOINT.name, self._on_setpoint, SETPOINT.qos)
+        self.create_subscription(
+            UInt16, REQUEST_BREAK.name, self._on_request_break, REQUEST_BREAK.qos
+        )
+        self._thread = threading.Thread(target=self._run, name="cdpr_sim_step", daemon=True)
+        start = "holding until the first setpoint" if p.hold_until_first_setpoint else "in f_min"
+        self.get_logger().info(
+            f"robot {robot.name} (dof {robot.dof}, {robot.m} cables) from "
+            f"{resolve_robot_file(p.robot_file)}; "
+            f"dt {p.step_size} s, x0 {np.round(x0, 6).tolist()}, {start}"
+        )
+
+    # ---------------------------------------------------------------- parameters
+
+    def _on_set(self, params: list[Parameter]) -> SetParametersResult:
+        """Validate only (no side effects): the node keeps its old values on failure."""
+        candidate = {p.name: p.value for p in params}
+        robot = self._robot
+        if "robot_file" in candidate:
+            try:
+                robot = _load(candidate["robot_file"])
+            except ConfigError as err:
+                return SetParametersResult(successful=False, reason=str(err))
+        merged = {**self._values, **candidate}
+        checked = merged if robot is not self._robot else candidate
+        reason = check_params(checked, robot)
+        return SetParametersResult(successful=reason is None, reason=reason or "")
+
+    def _post_set(self, params: list[Parameter]) -> None:
+        for p in params:
+            self._values[p.name] = p.value
+            if p.name == "robot_file":
+                self._robot = _load(p.value)
+        if hasattr(self, "rt_params"):
+            self.rt_params = Params.from_values(self._values)
+
+    # ---------------------------------------------------------------- subscriptions
+
+    def _on_setpoint(self, msg: WinchSetpoint) -> None:
+        f = np.array(msg.forces, dtype=float)
+        m = self.robot.m
+        if f.shape != (m,):
+            self.get_logger().warning(
+                f"setpoint rejected: {f.size} forces for {m} cables; keeping the previous command",
+                throttle_duration_sec=_WARN_PERIOD_S,
+            )
+            return
+        if not np.all(np.isfinite(f)):
+            self.get_logger().warning(
+                "setpoint rejected: NaN/Inf force; keeping the previous command",
+                throttle_duration_sec=_WARN_PERIOD_S,
+            )
+            return
+        if np.any(f < 0.0):
+            self.get_logger().warning(
+                "setpoint has negative forces: applied as 0 N (cables cannot push)",
+                throttle_duration_sec=_WARN_PERIOD_S,
+            )
+        self.latest_command = f
+
+    def _on_request_break(self, msg: UInt16) -> None:
+        if not 0 <= msg.data < self.robot.m:
+            self.get_logger().warning(
+                f"break request for unknown cable {msg.data} ignored "
+                f"(cables 0 .. {self.robot.m - 1})",
+                throttle_duration_sec=_WARN_PERIOD_S,
+            )
+            return
+        self._break_requests.append((int(msg.data), "requested"))
+
+    # ---------------------------------------------------------------- stepping thread
+
+    def start(self) -> None:
+        """Start the stepping thread (call once, after adding the node to an executor)."""
+        self._thread.start()
+
+    def stop(self, timeout: float = 1.0) -> None:
+        """Stop the stepping thread and wait for it."""
+        self._stop.set()
+        if self._thread.is_alive():
+            self._thread.join(timeout)
+
+    def _run(self) -> None:
+        """Step at absolute deadlines anchor + k dt / realtime_factor (monotonic clock)."""
+        dt = self.rt_params.step_size
+        dt_ns = round(dt * 1e9)
+        stamp0 = self.get_clock().now().nanoseconds
+        self._publish_state(stamp0)
+        rtf = self.rt_params.realtime_factor
+        anchor = deadline = time.monotonic_ns()
+        anchor_step = 0
+        try:
+            while not self._stop.is_set():
+                p = self.rt_params
+                now = time.monotonic_ns()
+                late = now - deadline
+                self._lateness[self.step & _RING_MASK] = late * 1e-9
+                if late > _MAX_LAG_S * 1e9 or p.realtime_factor != rtf:
+                    self._reanchors += late > _MAX_LAG_S * 1e9
+                    rtf, anchor, anchor_step = p.realtime_factor, now, self.step
+                self._step_once(p, dt, stamp0 + self.step * dt_ns)
+                self.step += 1
+                if self.step % p.publish_every == 0:
+                    self._publish_state(stamp0 + self.step * dt_ns)
+                if p.max_duration > 0.0 and self.step * dt >= p.max_duration - 0.5 * dt:
+                    break
+                deadline = anchor + round((self.step - anchor_step) * dt_ns / rtf)
+                remaining = deadline - time.monotonic_ns()
+                if remaining > 0:
+                    time.sleep(remaining * 1e-9)
+        finally:
+            self.finished.set()
+
+    def _step_once(self, p: Params, dt: float, stamp_ns: int) -> None:
+        """One integration step with breaks applied first (called from the 1 kHz thread)."""
+        state = self.latest_state
+        while self._break_requests:
+            index, reason = self._break_requests.popleft()
+            state = self._break(state, index, reason, stamp_ns)
+        if not self._break_fired and p.break_time >= 0.0 and state.t + 0.5 * dt >= p.break_time:
+            self._break_fired = True
+            state = self._break(state, p.break_cable, "scheduled", stamp_ns)
+        command = self.latest_command
+        if command is None:
+            if p.hold_until_first_setpoint:
+                self.latest_state = state
+                return
+            command = self.robot.f_min
+        try:
+            self.latest_state = euler_cromer_step(self.robot, state, command, dt)
+        except CdprError as err:
+            self.latest_state = state  # e.g. the platform reached an anchor: freeze there
+            self.get_logger().error(
+                f"step {self.step} not integrated: {err}", throttle_duration_sec=_WARN_PERIOD_S
+            )
+
+    def _break(self, state: SimState, index: int, reason: str, stamp_ns: int) -> SimState:
+        if not 0 <= index < state.intact.size or not state.intact[index]:
+            return state  # already broken (or validated away): no second event
+        state = break_cable(state, index)
+        msg = CableBreak()
+        msg.header.frame_id = self.rt_params.frame_id
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+        msg.cable_index = index
+        msg.reason = reason
+        self._pub_break.publish(msg)
+        self.get_logger().info(f"cable {index} broke ({reason}) at motion time {state.t:.4f} s")
+        return state
+
+    # ---------------------------------------------------------------- state message
+
+    def _new_state_msg(self) -> PlatformState:
+        msg = PlatformState()
+        msg.header.frame_id = self.rt_params.frame_id
+        msg.dof = self.robot.dof
+        return msg
+
+    def _publish_state(self, stamp_ns: int) -> None:
+        """Fill the preallocated message from latest_state and publish (1 kHz thread)."""
+        fill_state_msg(self._state_msg, self.robot, self.latest_state, self.step, stamp_ns)
+        self._pub_state.publish(self._state_msg)
+
+    def timing_stats(self) -> dict[str, float]:
+        """Lateness of the step wake-ups behind their deadlines, last 65536 steps [s]."""
+        late = np.clip(self._lateness[: min(self.step, _RING_MASK + 1)], 0.0, None)
+        stats = {"steps": float(self.step), "reanchors": float(self._reanchors)}
+        if late.size:
+            stats |= {
+                "late_p50": float(np.percentile(late, 50)),
+                "late_p99": float(np.percentile(late, 99)),
+                "late_max": float(late.max()),
+            }
+        return stats
+
+
+def fill_state_msg(
+    msg: PlatformState, robot: RobotModel, state: SimState, step: int, stamp_ns: int
+) -> None:
+    """Write ``state`` into a PlatformState (planar: z = 0, quaternion from theta)."""
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+    x, v, a = state.x, state.x_dot, state.x_ddot
+    if robot.dof == 6:
+        r, rd, rdd, rpy, rpy_rate = x[:3], v[:3], a[:3], x[3:], v[3:]
+    else:
+        r, rd, rdd = (*x[:2], 0.0), (*v[:2], 0.0), (*a[:2], 0.0)
+        theta, theta_dot = (x[2], v[2]) if robot.dof == 3 else (0.0, 0.0)
+        rpy, rpy_rate = (0.0, 0.0, theta), (0.0, 0.0, theta_dot)
+    omega, omega_dot = angular_kinematics(robot, state)
+    _set_xyz(msg.pose.position, r)
+    q = msg.pose.orientation
+    q.x, q.y, q.z, q.w = quaternion_from_rpy(*rpy)
+    _set_xyz(msg.twist.linear, rd)
+    _set_xyz(msg.twist.angular, omega)
+    _set_xyz(msg.accel.linear, rdd)
+    _set_xyz(msg.accel.angular, omega_dot)
+    msg.rpy = array.array("d", map(float, rpy))
+    msg.rpy_rate = array.array("d", map(float, rpy_rate))
+    msg.cable_intact = state.intact.tolist()
+    msg.applied_forces = array.array("d", state.applied_forces.tobytes())
+    msg.step = step
+
+
+def _set_xyz(vec: Any, values: Any) -> None:
+    vec.x, vec.y, vec.z = float(values[0]), float(values[1]), float(values[2])
+
+
+# ------------------------------------------------------------------------- main
+
+
+def _make_executor() -> Callable[[], Any]:
+    try:
+        from rclpy.experimental import EventsExecutor
+    except ImportError:  # pragma: no cover - older rclpy
+        return SingleThreadedExecutor
+    return EventsExecutor
+
+
+def main(args: list[str] | None = None) -> int:
+    """Entry point ``sim_node``: runs until max_duration, Ctrl-C or an external shutdown."""
+    rclpy.init(args=args)
+    node: SimNode | None = None
+    code = 0
+    try:
+        executor = _make_executor()()
+        node = SimNode()
+        executor.add_node(node)
+        node.start()
+        while rclpy.ok() and not node.finished.is_set():
+            executor.spin_once(timeout_sec=0.05)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (CdprError, InvalidParameterValueException) as err:
+        rclpy.logging.get_logger("cdpr_sim_node").fatal(f"bad configuration: {err}")
+        code = 2
+    finally:
+        if node is not None:
+            node.stop()
+            stats = node.timing_stats()
+            node.get_logger().info(
+                "stopped after {:.0f} steps; wake-up lateness p50 {:.0f} us, p99 {:.0f} us, "
+                "max {:.0f} us, {:.0f} re-anchors".format(
+                    stats["steps"],
+                    stats.get("late_p50", 0.0) * 1e6,
+                    stats.get("late_p99", 0.0) * 1e6,
+                    stats.get("late_max", 0.0) * 1e6,
+                    stats.get("reanchors", 0.0),
+                )
+            )
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return code
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
