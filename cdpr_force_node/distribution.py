@@ -366,6 +366,14 @@ class ForceDistributor:
         residual = A @ f + w
         return DistributionResult(forces, producer, met, residual, status, fac.rank)
 
+    def feasible_forces(self, AT: FloatArray, w: FloatArray) -> FloatArray | None:
+        """The feasible method alone on the active cables (None: it finds nothing).
+
+        Returns the active cables' forces only; used by benchmarks and workspace maps.
+        """
+        A = AT if self._all_active else AT[:, self._idx]
+        return self._feasible(A, w, gram_factor(A))
+
     def _feasible(self, A: FloatArray, w: FloatArray, fac: GramFactor) -> FloatArray | None:
         # called from the 2 kHz tick
         if self.config.feasible_method is FeasibleMethod.PUNCTURE:

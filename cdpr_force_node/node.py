@@ -12,7 +12,6 @@ import array
 import math
 import threading
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -31,25 +30,12 @@ from .distribution import ForceDistributor, Producer
 from .errors import CdprError
 from .geometry import structure_matrix
 from .params import FORCE_PARAMS, ForceParams
-from .robot import RobotModel, load_robot
+from .robot import RobotModel, load_robot, resolve_robot_file
 from .wrench import desired_wrench
 
-__all__ = ["ForceNode", "default_robot_file", "main"]
+__all__ = ["ForceNode", "main"]
 
 _METHOD_NAMES = {p: p.name.lower() for p in Producer}
-
-
-def default_robot_file(name: str = "paper_r2_frame.yaml") -> str:
-    """The shipped robot file: from the source tree, or from share/cdpr_control when installed."""
-    here = Path(__file__).resolve().parent.parent / "config" / "robots" / name
-    if here.exists():
-        return str(here)
-    try:
-        from ament_index_python.packages import get_package_share_directory
-
-        return str(Path(get_package_share_directory("cdpr_control")) / "config/robots" / name)
-    except Exception:
-        return str(here)
 
 
 class _Stats:
@@ -70,7 +56,7 @@ class ForceNode(Node):
         super().__init__("cdpr_force_node", **kwargs)
         self._specs = {s.name: s for s in FORCE_PARAMS()}
         values = declare_params(self, list(self._specs.values()))
-        self.robot: RobotModel = load_robot(values["robot_file"] or default_robot_file())
+        self.robot: RobotModel = load_robot(resolve_robot_file(values["robot_file"]))
         if values["goal_pose"] and len(values["goal_pose"]) != self.robot.pose_size:
             raise CdprError(
                 f"goal_pose has {len(values['goal_pose'])} entries, robot "

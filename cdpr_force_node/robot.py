@@ -115,6 +115,31 @@ class RobotModel:
         )
 
 
+def resolve_robot_file(value: str) -> Path:
+    """Path of a robot YAML given as a path or a bare name such as ``ipanema1``.
+
+    Relative paths are tried against the working directory, the installed package's share
+    directory (share/cdpr_control) and the source tree, in that order.
+    """
+    value = value or "paper_r2_frame"
+    if "/" not in value and not value.endswith((".yaml", ".yml")):
+        value = f"config/robots/{value}.yaml"
+    path = Path(value).expanduser()
+    if path.is_absolute():
+        return path
+    roots = [Path.cwd(), Path(__file__).resolve().parent.parent]
+    try:
+        from ament_index_python.packages import get_package_share_directory
+
+        roots.insert(1, Path(get_package_share_directory("cdpr_control")))
+    except Exception:
+        pass
+    for root in roots:
+        if (root / path).is_file():
+            return root / path
+    return path
+
+
 def load_robot(path: str | Path) -> RobotModel:
     """Load and validate a robot YAML file; raise ConfigError naming the offending key."""
     path = Path(path)

@@ -1,0 +1,28 @@
+# The paper's r = 2 rescue (Boumann & Bruckmann 2020, section 4.3): a 5-winch planar robot
+# loses its top-left cable; the platform starts outside the post-break workspace and is
+# guided to the goal. Standard --ros-args --params-file format.
+cdpr_sim_node:
+  ros__parameters:
+    robot_file: paper_r2_frame
+    initial_pose: [0.35, 0.8]        # m
+    initial_velocity: [0.0, 0.0]     # m/s
+    step_size: 0.001                 # s (Euler-Cromer, 1 ms)
+    break_time: 0.0                  # s: the break has happened when the motion starts
+    break_cable: 1                   # top-left winch
+    max_duration: 1.5                # s of simulated time, then the sim exits
+    hold_until_first_setpoint: true
+
+cdpr_force_node:
+  ros__parameters:
+    robot_file: paper_r2_frame
+    control_rate: 2000.0             # Hz
+    method: auto                     # puncture, nearest corner outside the WFW
+    feasible_method: puncture
+    p: 20.0
+    f_min: 5.0                       # N
+    f_max: 150.0                     # N
+    goal_pose: [0.75, 0.75]          # m
+    zeta: 400.0                      # N/m
+    rho0: 0.2                        # m
+    Dp: 110.0                        # N s/m
+    stale_timeout: 0.05              # s
