@@ -1,0 +1,477 @@
+"""``cdpr_recorder``: record every topic of the stack into a rosbag2-compatible MCAP file.
+
+Subscribes *raw* (serialised CDR bytes, no deserialisation) to every topic of
+:data:`cdpr_tools.topics.TOPICS` plus any extra ``--topics``, and writes them with
+:class:`cdpr_tools.bag.BagWriter` to ``<output_dir>/<prefix>_YYYYmmdd_HHMMSS.mcap``.
+
+- Executor: ``rclpy.experimental.EventsExecutor`` by default (measured here: ~30 µs of CPU per
+  message, 15 000 msg/s without loss). It cannot hand a raw callback its message info, so
+  ``log_time`` = ``publish_time`` = the callback's wall-clock time. ``--executor single`` uses
+  the SingleThreadedExecutor and stores the timestamps as rosbag2 does (``log_time`` = the
+  middleware's ``received_timestamp``, ``publish_time`` = the sender's ``source_timestamp``) at
+  ~4x the CPU cost (~120 µs per message; it loses messages above ~8 000 msg/s).
+- Each channel is registered at its first message with the QoS profiles the publishers offer
+  (``get_publishers_info_by_topic``, as rosbag2 records them); topics without messages are
+  registered at close with their topics.py QoS, so every topic is in the bag.
+- A ``cdpr_run`` metadata record holds the parameters of ``/cdpr_force_node`` and
+  ``/cdpr_sim_node`` (queried once at start through the standard ListParameters/GetParameters
+  services, bounded timeouts), the recorder options and every ``--meta key=value``.
+  ``/parameter_events`` is recorded, so later parameter changes are in the bag too.
+- SIGINT, SIGTERM or ``--duration`` close a valid file (summary and ``rosbag2`` record written).
+
+Usage::
+
+    ros2 run cdpr_control recorder --prefix run --meta operator=anna --duration 60
+    python -m cdpr_tools.recorder --output /tmp/x.mcap --topics /chatter:std_msgs/msg/String
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime as dt
+import importlib
+import signal
+import socket
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import rclpy
+import yaml
+from rcl_interfaces.msg import ParameterValue
+from rcl_interfaces.srv import GetParameters, ListParameters
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import parameter_value_to_python
+from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.task import Future
+from rclpy.utilities import remove_ros_args
+
+from cdpr_tools import topics as topic_table
+from cdpr_tools.bag import BagError, BagWriter, normalize_type_name
+
+__all__ = ["Recorder", "RecorderOptions", "main", "parse_args"]
+
+NODE_NAME = "cdpr_recorder"
+DEFAULT_PARAM_NODES = ("/cdpr_force_node", "/cdpr_sim_node")
+# Subscriber history: 2.5 s of a 2 kHz stream may wait in the middleware while the executor
+# is busy (chunk compression, parameter queries) without a message being dropped.
+SUBSCRIBER_DEPTH = 5000
+RESERVED_META_KEYS = frozenset(
+    {"parameters", "parameter_nodes_missing", "started_at", "host", "recorder", "topics"}
+)
+
+
+@dataclass
+class RecorderOptions:
+    """What to record and where; every field has a CLI option of the same name."""
+
+    output_dir: str = "bags"
+    prefix: str = "cdpr"
+    output: str = ""  # explicit file path; overrides output_dir/prefix
+    topics: list[str] = field(default_factory=list)  # extra "name" or "name:pkg/msg/Type"
+    duration: float = 0.0  # seconds; 0 = until SIGINT/SIGTERM
+    meta: dict[str, str] = field(default_factory=dict)
+    discovery_wait: float = 1.0  # s to wait for the graph before the parameter query
+    param_nodes: list[str] = field(default_factory=lambda: list(DEFAULT_PARAM_NODES))
+    param_timeout: float = 1.0  # s per node and service call
+    executor: str = "events"  # "events" (cheap) or "single" (middleware timestamps)
+    compression: str = "zstd"
+
+
+def _split_topic(arg: str) -> tuple[str, str | None]:
+    name, sep, type_name = arg.partition(":")
+    if not name.startswith("/"):
+        name = "/" + name
+    return name, (normalize_type_name(type_name) if sep else None)
+
+
+def _message_class(type_name: str) -> type:
+    pkg, ns, name = normalize_type_name(type_name).split("/")
+    try:
+        return getattr(importlib.import_module(f"{pkg}.{ns}"), name)
+    except (ImportError, AttributeError) as err:
+        raise BagError(f"message type {type_name} is not importable: {err}") from err
+
+
+def _request_qos(spec_qos: QoSProfile) -> QoSProfile:
+    """The subscriber QoS for a topics.py topic: same policies, deep history."""
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=max(spec_qos.depth, SUBSCRIBER_DEPTH),
+        reliability=spec_qos.reliability,
+        durability=spec_qos.durability,
+    )
+
+
+def _adapted_qos(offers: Sequence[QoSProfile]) -> QoSProfile:
+    """rosbag2's ``adapt_request_to_offers``: reliable/transient_local only if all offer it."""
+    reliable = bool(offers) and all(q.reliability == ReliabilityPolicy.RELIABLE for q in offers)
+    latched = bool(offers) and all(q.durability == DurabilityPolicy.TRANSIENT_LOCAL for q in offers)
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=SUBSCRIBER_DEPTH,
+        reliability=ReliabilityPolicy.RELIABLE
+        if reliable or not offers
+        else ReliabilityPolicy.BEST_EFFORT,
+        durability=DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE,
+    )
+
+
+def default_output_path(output_dir: str, prefix: str, now: dt.datetime | None = None) -> Path:
+    """``<output_dir>/<prefix>_YYYYmmdd_HHMMSS.mcap`` (``_1``, ``_2``… if that exists)."""
+    stamp = (now or dt.datetime.now()).strftime("%Y%m%d_%H%M%S")
+    base = Path(output_dir) / f"{prefix}_{stamp}"
+    path, k = base.with_suffix(".mcap"), 1
+    while path.exists():
+        path, k = Path(f"{base}_{k}.mcap"), k + 1
+    return path
+
+
+class _TopicSink:
+    """Raw subscription callback of one topic: registers the channel at the first message."""
+
+    __slots__ = ("fallback_qos", "name", "node", "type_name", "write")
+
+    def __init__(self, node: Recorder, name: str, type_name: str, fallback_qos: QoSProfile):
+        self.node = node
+        self.name = name
+        self.type_name = type_name
+        self.fallback_qos = fallback_qos
+        self.write: Callable[..., None] = self._first
+
+    def _first(self, data: bytes, info: dict[str, Any] | None = None) -> None:
+        self.node.register_topic(self.name)
+        self.write = self._write_info if info is not None else self._write_now
+        self.write(data, info)
+
+    def _write_info(self, data: bytes, info: dict[str, Any]) -> None:
+        recv = info["received_timestamp"] or time.time_ns()
+        self.node.writer.write(self.name, data, recv, info["source_timestamp"] or recv)
+
+    def _write_now(self, data: bytes, info: object = None) -> None:
+        now = time.time_ns()
+        self.node.writer.write(self.name, data, now, now)
+
+    # rclpy picks the callback signature: two arguments -> it passes the message info.
+    def with_info(self, data: bytes, info: dict[str, Any]) -> None:
+        self.write(data, info)
+
+    def without_info(self, data: bytes) -> None:
+        self.write(data, None)
+
+
+class Recorder(Node):
+    """The ``cdpr_recorder`` node: raw subscriptions feeding one :class:`BagWriter`."""
+
+    def __init__(self, opts: RecorderOptions, *, argv_given: Sequence[str] = ()) -> None:
+        super().__init__(NODE_NAME)
+        self.opts = self._merge_ros_parameters(opts, set(argv_given))
+        out = (
+            Path(self.opts.output)
+            if self.opts.output
+            else default_output_path(self.opts.output_dir, self.opts.prefix)
+        )
+        self.writer = BagWriter(out, compression=self.opts.compression, library=NODE_NAME)
+        self.path = out
+        self.done: Future = Future()
+        self._sinks: dict[str, _TopicSink] = {}
+        self._pending_extra: list[str] = []
+        self._finished = False
+        for spec in topic_table.TOPICS:
+            self._subscribe(spec.name, spec.type_name, _request_qos(spec.qos), spec.qos)
+        for arg in self.opts.topics:
+            name, type_name = _split_topic(arg)
+            if name in self._sinks:
+                continue
+            if type_name is None:
+                self._pending_extra.append(name)  # type from the graph after discovery
+            else:
+                self._subscribe_extra(name, type_name)
+        if self.opts.duration > 0:
+            self._stop_timer = self.create_timer(self.opts.duration, self._on_duration)
+        self.get_logger().info(f"recording {len(self._sinks)} topics to {out}")
+
+    # -- parameters -----------------------------------------------------------------------
+    def _merge_ros_parameters(self, opts: RecorderOptions, given: set[str]) -> RecorderOptions:
+        """CLI options win; otherwise the ROS parameter (``--ros-args -p``) of the same name."""
+        declared = {
+            "output_dir": opts.output_dir,
+            "prefix": opts.prefix,
+            "topics": list(opts.topics) or [""],
+            "duration": float(opts.duration),
+        }
+        for name, default in declared.items():
+            value = self.declare_parameter(name, default).value
+            if name in given:
+                continue
+            if name == "topics":
+                value = [v for v in (value or []) if v]
+            setattr(opts, name, value)
+        return opts
+
+    # -- subscriptions --------------------------------------------------------------------
+    def _subscribe(
+        self, name: str, type_name: str, request: QoSProfile, fallback: QoSProfile
+    ) -> None:
+        sink = _TopicSink(self, name, type_name, fallback)
+        callback = sink.with_info if self.opts.executor == "single" else sink.without_info
+        self.create_subscription(_message_class(type_name), name, callback, request, raw=True)
+        self._sinks[name] = sink
+
+    def _subscribe_extra(self, name: str, type_name: str) -> None:
+        offers = [i.qos_profile for i in self.get_publishers_info_by_topic(name)]
+        request = _adapted_qos(offers)
+        self._subscribe(name, type_name, request, request)
+
+    def subscribe_pending_extra_topics(self) -> list[str]:
+        """Subscribe extra topics given without a type, now that the graph is known.
+
+        Returns the names still unknown (no publisher seen); they are not recorded.
+        """
+        types = dict(self.get_topic_names_and_types())
+        unknown = []
+        for name in self._pending_extra:
+            found = types.get(name)
+            if not found:
+                unknown.append(name)
+                continue
+            self._subscribe_extra(name, found[0])
+        self._pending_extra = []
+        return unknown
+
+    def register_topic(self, name: str) -> None:
+        """Create the bag channel of ``name`` with the QoS its publishers offer."""
+        if self.writer.has_topic(name):
+            return
+        sink = self._sinks[name]
+        offers = [i.qos_profile for i in self.get_publishers_info_by_topic(name)]
+        self.writer.add_topic(name, sink.type_name, offers or [sink.fallback_qos])
+
+    # -- run metadata ---------------------------------------------------------------------
+    def collect_parameters(self, executor: Any) -> tuple[dict[str, Any], list[str]]:
+        """Parameters of ``opts.param_nodes`` via ListParameters/GetParameters.
+
+        Returns ``({node: {name: value}}, [notes on nodes that could not be queried])``.
+        Each wait is bounded by ``opts.param_timeout``; messages keep being recorded meanwhile
+        because this spins the recorder's own executor.
+        """
+        present = {(ns.rstrip("/") + "/" + n) for n, ns in self.get_node_names_and_namespaces()}
+        params: dict[str, Any] = {}
+        notes: list[str] = []
+        for target in self.opts.param_nodes:
+            target = target if target.startswith("/") else "/" + target
+            if target not in present:
+                notes.append(f"{target}: not running")
+                continue
+            try:
+                params[target] = self._query_node(executor, target)
+            except TimeoutError as err:
+                notes.append(f"{target}: {err}")
+        return params, notes
+
+    def _call(self, executor: Any, client: Any, request: Any, what: str) -> Any:
+        timeout = self.opts.param_timeout
+        deadline = time.monotonic() + timeout
+        while not client.service_is_ready():
+            if time.monotonic() > deadline:
+                raise TimeoutError(f"{what} service not available within {timeout} s")
+            executor.spin_once(timeout_sec=0.01)
+        future = client.call_async(request)
+        executor.spin_until_future_complete(future, timeout_sec=timeout)
+        if not future.done():
+            client.remove_pending_request(future)
+            raise TimeoutError(f"{what} did not answer within {timeout} s")
+        return future.result()
+
+    def _query_node(self, executor: Any, target: str) -> dict[str, Any]:
+        list_client = self.create_client(ListParameters, f"{target}/list_parameters")
+        get_client = self.create_client(GetParameters, f"{target}/get_parameters")
+        try:
+            names = self._call(
+                executor, list_client, ListParameters.Request(depth=0), "list_parameters"
+            ).result.names
+            values: list[ParameterValue] = self._call(
+                executor, get_client, GetParameters.Request(names=list(names)), "get_parameters"
+            ).values
+            return {
+                n: _plain(parameter_value_to_python(v)) for n, v in zip(names, values, strict=False)
+            }
+        finally:
+            self.destroy_client(list_client)
+            self.destroy_client(get_client)
+
+    def write_run_metadata(self, params: dict[str, Any], notes: list[str]) -> None:
+        """Store the ``cdpr_run`` metadata record."""
+        o = self.opts
+        record = {
+            "parameters": yaml.safe_dump(params, sort_keys=True, default_flow_style=False),
+            "parameter_nodes_missing": "\n".join(notes),
+            "started_at": dt.datetime.now(dt.UTC).isoformat(),
+            "host": socket.gethostname(),
+            "recorder": yaml.safe_dump(
+                {
+                    "duration": o.duration,
+                    "executor": o.executor,
+                    "compression": o.compression,
+                    "extra_topics": list(o.topics),
+                },
+                sort_keys=True,
+            ),
+            "topics": "\n".join(sorted(self._sinks)),
+        }
+        record.update(o.meta)
+        self.writer.add_metadata("cdpr_run", record)
+
+    # -- stopping -------------------------------------------------------------------------
+    def _on_duration(self) -> None:
+        self._stop_timer.cancel()
+        if not self.done.done():
+            self.done.set_result("duration")
+
+    def stop(self, reason: str = "stopped") -> None:
+        """End the recording loop (thread- and signal-safe enough: sets a future)."""
+        if not self.done.done():
+            self.done.set_result(reason)
+
+    def finish(self) -> Path:
+        """Register message-less topics and close the file; idempotent. Returns its path."""
+        if self._finished:
+            return self.path
+        self._finished = True
+        try:
+            for name, sink in self._sinks.items():
+                if not self.writer.has_topic(name):
+                    try:
+                        self.register_topic(name)
+                    except Exception:  # context already shut down: no graph queries
+                        self.writer.add_topic(name, sink.type_name, [sink.fallback_qos])
+        finally:
+            self.writer.close()
+        return self.path
+
+
+def _plain(value: Any) -> Any:
+    """Parameter values as YAML-friendly Python (arrays -> lists)."""
+    if isinstance(value, (list, tuple)) or hasattr(value, "tolist"):
+        return [_plain(v) for v in list(value)]
+    return value
+
+
+def _meta_pair(text: str) -> tuple[str, str]:
+    key, sep, value = text.partition("=")
+    if not sep or not key:
+        raise argparse.ArgumentTypeError(f"--meta needs key=value, got {text!r}")
+    if key in RESERVED_META_KEYS:
+        raise argparse.ArgumentTypeError(f"--meta key {key!r} is reserved")
+    return key, value
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The recorder's command line (``--ros-args …`` is left to rclpy)."""
+    d = RecorderOptions()
+    p = argparse.ArgumentParser(prog="recorder", description=__doc__.split("\n\n")[0])
+    p.add_argument("--output-dir", default=d.output_dir, help="directory of the bag [bags]")
+    p.add_argument("--prefix", default=d.prefix, help="file name prefix [cdpr]")
+    p.add_argument("-o", "--output", default="", help="exact output file (overrides the above)")
+    p.add_argument(
+        "--topics",
+        nargs="+",
+        default=[],
+        metavar="NAME[:TYPE]",
+        help="extra topics besides topics.TOPICS; without :pkg/msg/Type the type is looked up "
+        "on the graph after --discovery-wait",
+    )
+    p.add_argument("--duration", type=float, default=0.0, help="stop after SEC seconds [0=never]")
+    p.add_argument(
+        "--meta", type=_meta_pair, action="append", default=[], metavar="KEY=VALUE",
+        help="stored in the cdpr_run metadata record (repeatable)",
+    )  # fmt: skip
+    p.add_argument("--discovery-wait", type=float, default=d.discovery_wait, metavar="SEC")
+    p.add_argument("--param-nodes", nargs="*", default=list(DEFAULT_PARAM_NODES), metavar="NODE")
+    p.add_argument("--param-timeout", type=float, default=d.param_timeout, metavar="SEC")
+    p.add_argument("--executor", choices=("single", "events"), default=d.executor)
+    p.add_argument("--compression", choices=("zstd", "lz4", "none"), default=d.compression)
+    return p
+
+
+def parse_args(argv: Sequence[str]) -> tuple[RecorderOptions, set[str]]:
+    """Options from ``argv`` (without ROS arguments) and the names of those given explicitly."""
+    ns = build_parser().parse_args(list(argv))
+    given = {a[2:].split("=")[0].replace("-", "_") for a in argv if a.startswith("--")}
+    opts = RecorderOptions(
+        output_dir=ns.output_dir,
+        prefix=ns.prefix,
+        output=ns.output,
+        topics=list(ns.topics),
+        duration=ns.duration,
+        meta=dict(ns.meta),
+        discovery_wait=ns.discovery_wait,
+        param_nodes=list(ns.param_nodes),
+        param_timeout=ns.param_timeout,
+        executor=ns.executor,
+        compression=ns.compression,
+    )
+    return opts, given
+
+
+def _make_executor(kind: str) -> Any:
+    if kind == "events":
+        from rclpy.experimental import EventsExecutor
+
+        return EventsExecutor()
+    return SingleThreadedExecutor()
+
+
+def main(args: Sequence[str] | None = None) -> int:
+    """Entry point of ``ros2 run cdpr_control recorder``."""
+    argv = list(sys.argv if args is None else args)
+    cli = remove_ros_args(argv)[1:]
+    try:
+        opts, given = parse_args(cli)
+    except SystemExit as exc:
+        return int(exc.code or 0)
+    rclpy.init(args=argv)
+    node: Recorder | None = None
+    rc = 0
+    try:
+        node = Recorder(opts, argv_given=given)
+        executor = _make_executor(node.opts.executor)
+        executor.add_node(node)
+        deadline = time.monotonic() + max(0.0, node.opts.discovery_wait)
+        while time.monotonic() < deadline and not node.done.done():
+            executor.spin_once(timeout_sec=min(0.05, max(0.0, deadline - time.monotonic())))
+        unknown = node.subscribe_pending_extra_topics()
+        for name in unknown:
+            node.get_logger().warning(f"{name}: no publisher, type unknown; not recorded")
+        params, notes = node.collect_parameters(executor)
+        for note in notes:
+            node.get_logger().info(f"parameters not stored: {note}")
+        node.write_run_metadata(params, notes)
+        node.get_logger().info("recording")
+        # Bounded spins: a signal that shuts the context down must end the loop even when no
+        # callback returns control to Python (EventsExecutor).
+        while not node.done.done() and node.context.ok():
+            executor.spin_until_future_complete(node.done, timeout_sec=0.2)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except BagError as err:
+        print(f"recorder: {err}", file=sys.stderr)
+        rc = 2
+    finally:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        if node is not None:
+            path = node.finish()
+            counts = node.writer.message_counts
+            print(f"recorder: wrote {sum(counts.values())} messages to {path}", flush=True)
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return rc
+
+
+if __name__ == "__main__":
+    sys.exit(main())
