@@ -1,0 +1,32 @@
+# The README's two commands: `make demo` and `make test`. Both set up a fresh machine first.
+SHELL := /bin/bash
+ENV := source scripts/env.sh
+PY_SRC := cdpr_force_node cdpr_sim_node cdpr_tools bench test launch
+
+.PHONY: setup demo test lint format bench bench-kernel bench-loop results clean
+
+setup:
+	@bash scripts/setup.sh
+
+demo: setup
+	@$(ENV) && python -m cdpr_tools.demo
+
+lint: setup
+	@$(ENV) && ruff check $(PY_SRC) && ruff format --check $(PY_SRC)
+
+format: setup
+	@$(ENV) && ruff format $(PY_SRC) && ruff check --fix $(PY_SRC)
+
+test: lint
+	@$(ENV) && python -m pytest -q $(PYTEST_ARGS)
+
+bench: bench-kernel bench-loop
+
+bench-kernel: setup
+	@$(ENV) && python bench/kernel.py
+
+bench-loop: setup
+	@$(ENV) && python bench/loop.py
+
+clean:
+	rm -rf build install log .pytest_cache

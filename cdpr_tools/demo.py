@@ -1,0 +1,93 @@
+"""The cable-break rescue demo (the README's main command).
+
+Starts sim_node, force_node and the recorder as separate processes over localhost DDS on a
+domain of their own, runs the paper's r = 2 rescue (section 4.3: four cables after the
+top-left one broke, start outside the workspace, goal inside), stops by itself and leaves a
+bag, a Fig. 6-like PNG and a printed summary.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+import yaml
+
+from cdpr_tools.procs import ROOT, NodeProcess, free_domain_id
+from cdpr_tools.run_analysis import format_summary, load_run, plot_fig6, summarize
+
+
+def run_demo(
+    params_file: Path, out_dir: Path, bag_prefix: str, domain_id: int, timeout_s: float = 60.0
+) -> tuple[Path, dict]:
+    """Run the three nodes until the simulator ends; return the bag path and the summary."""
+    params = yaml.safe_load(params_file.read_text())
+    fp = params["cdpr_force_node"]["ros__parameters"]
+    bag_dir = out_dir
+    stamp = time.strftime("%Y%m%d_%H%M%S")
+    bag = bag_dir / f"{bag_prefix}_{stamp}.mcap"
+    log_dir = out_dir / f"logs_{stamp}"
+    ros_args = ["--ros-args", "--params-file", str(params_file)]
+    recorder = NodeProcess(
+        "recorder",
+        ["-o", str(bag), "--meta", f"params_file={params_file.name}", *ros_args],
+        domain_id,
+        log_dir,
+    )
+    time.sleep(1.0)  # the recorder subscribes before anything is published
+    force = NodeProcess("force_node", ros_args, domain_id, log_dir)
+    time.sleep(1.0)
+    sim = NodeProcess("sim_node", ros_args, domain_id, log_dir)
+    try:
+        if sim.wait(timeout_s) is None:
+            raise RuntimeError(f"sim_node did not finish in {timeout_s} s; see {sim.log_path}")
+        time.sleep(0.3)  # last setpoints reach the recorder
+    finally:
+        for p in (sim, force, recorder):
+            code = p.stop()
+            if code not in (0, -2, 130):
+                print(f"warning: {p.name} exited with {code}; log: {p.log_path}", file=sys.stderr)
+    run = load_run(bag)
+    summary = summarize(run, fp["goal_pose"], fp["f_min"], fp["f_max"])
+    png = bag.with_suffix(".png")
+    plot_fig6(
+        run,
+        png,
+        fp["goal_pose"],
+        fp["f_min"],
+        fp["f_max"],
+        title=f"r = 2 rescue, p = {fp['p']:g} ({bag.name})",
+    )
+    summary["bag"], summary["plot"], summary["counts"] = str(bag), str(png), run.counts
+    return bag, summary
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__)
+    ap.add_argument(
+        "--params",
+        type=Path,
+        default=ROOT / "config/params/paper_r2_rescue.yaml",
+        help="params YAML of the nodes (default: the paper's r = 2 rescue)",
+    )
+    ap.add_argument("--out", type=Path, default=ROOT / "bags", help="bag/plot directory")
+    ap.add_argument("--prefix", default="rescue_r2", help="bag file name prefix")
+    ap.add_argument("--domain-id", type=int, default=0, help="ROS_DOMAIN_ID (0: pick one)")
+    args = ap.parse_args(argv)
+    domain = args.domain_id or free_domain_id()
+    print(f"demo: nodes on ROS_DOMAIN_ID={domain}, localhost discovery only")
+    _bag, summary = run_demo(args.params.resolve(), args.out.resolve(), args.prefix, domain)
+    print(format_summary(summary))
+    print(f"bag  : {summary['bag']}")
+    print(f"plot : {summary['plot']}")
+    print("messages per topic: " + json.dumps(summary["counts"]))
+    ok = summary["forces_within_limits"] and summary["final_distance_m"] < 0.01
+    print("result: platform rescued" if ok else "result: NOT rescued")
+    return 0 if ok else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
