@@ -137,6 +137,15 @@ def lp_margin(AT: np.ndarray, w: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> 
     return float(res.x[-1])
 
 
+def lp_feasible_point(AT, w, lo, hi):
+    """Some f with A^T f = -w in the box (HiGHS), or None."""
+    AT = np.asarray(AT, float)
+    m = AT.shape[1]
+    bounds = list(zip(np.broadcast_to(lo, (m,)), np.broadcast_to(hi, (m,)), strict=True))
+    res = linprog(np.zeros(m), A_eq=AT, b_eq=-np.asarray(w, float), bounds=bounds, method="highs")
+    return res.x if res.status == 0 else None
+
+
 def lp_feasible(AT, w, lo, hi) -> bool:
     return lp_margin(AT, w, lo, hi) >= 0.0
 
@@ -184,7 +193,7 @@ def min_norm_qp(AT: np.ndarray, w: np.ndarray, lo: np.ndarray, hi: np.ndarray):
         max_iter=200000,
         polishing=True,
     )
-    res = prob.solve()
+    res = prob.solve(raise_error=False)
     if res.info.status_val == osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE:
         return None
     assert res.info.status_val == osqp.SolverStatus.OSQP_SOLVED, res.info.status

@@ -111,3 +111,42 @@ def problems(
         lo_m = hi_m = max(m_min, min(m_max, n + r_max))
     m = draw(st.integers(lo_m, hi_m))
     return make_problem(draw(seeds), n, m, spread)
+
+
+# ---------------------------------------------------------------------------------------
+# The worked examples of shared/reference/algorithms.md §4.4 (A^T built with the
+# independent reference geometry; cable order as printed there)
+# ---------------------------------------------------------------------------------------
+
+CABLAR_WINCHES = [(-5.0, 0.5), (-5.0, 4.5), (5.0, 0.5), (5.0, 4.5)]  # §4.4 (A) order
+CABLAR_W = np.array([0.0, -32.5 * 9.81])
+
+
+def cablar(r_p, cables=(0, 1, 2, 3)):
+    """(A^T, w, lo, hi) of the CABLAR point mass (§4.4 A; cables (0, 2, 3) is §4.4 B)."""
+    b = np.array([CABLAR_WINCHES[i] for i in cables])
+    AT = structure_matrix_ref(2, b, np.zeros_like(b), np.asarray(r_p, float))
+    m = len(cables)
+    return AT, CABLAR_W.copy(), np.full(m, 150.0), np.full(m, 2500.0)
+
+
+def unit_square(r_p, winches, w=(0.0, -9.81)):
+    """(A^T, w, lo, hi) of the unit-square frame of §4.4 (C): 1 kg, 5..150 N."""
+    b = np.asarray(winches, float)
+    AT = structure_matrix_ref(2, b, np.zeros_like(b), np.asarray(r_p, float))
+    m = b.shape[0]
+    return AT, np.asarray(w, float), np.full(m, 5.0), np.full(m, 150.0)
+
+
+_IPANEMA_TOP = [(-2, 1.5, 2), (2, 1.5, 2), (2, -1.5, 2), (-2, -1.5, 2)]
+_IPANEMA_BOTTOM = [(-2, 1.5, 0), (2, 1.5, 0), (2, -1.5, 0), (-2, -1.5, 0)]
+IPANEMA_BASE = [*_IPANEMA_TOP, *_IPANEMA_BOTTOM]
+IPANEMA_PLATFORM = [(-0.06, 0.06, 0), (0.06, 0.06, 0), (0.06, -0.06, 0), (-0.06, -0.06, 0)] * 2
+
+
+def ipanema(r_p):
+    """(A^T, w, lo, hi) of IPAnema 1 (§4.4 D) at position r_p, R = I: 25 kg, 10..720 N."""
+    x = np.r_[np.asarray(r_p, float), 0.0, 0.0, 0.0]
+    AT = structure_matrix_ref(6, np.array(IPANEMA_BASE, float), np.array(IPANEMA_PLATFORM), x)
+    w = np.array([0.0, 0.0, -25.0 * 9.81, 0.0, 0.0, 0.0])
+    return AT, w, np.full(8, 10.0), np.full(8, 720.0)
