@@ -1,0 +1,168 @@
+"""List, get, set and describe parameters of running nodes through the standard
+rcl_interfaces services (the ones `ros2 param` uses), for machines without ros2cli.
+
+    param list /cdpr_force_node
+    param get /cdpr_force_node p
+    param set /cdpr_force_node p 50.0
+    param describe /cdpr_force_node p
+    param dump /cdpr_force_node            # YAML, --params-file format
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+import rclpy
+import yaml
+from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
+from rcl_interfaces.srv import DescribeParameters, GetParameters, ListParameters, SetParameters
+from rclpy.node import Node
+
+__all__ = ["ParamClient", "from_parameter_value", "main", "parse_value"]
+
+_FIELDS = {
+    ParameterType.PARAMETER_BOOL: "bool_value",
+    ParameterType.PARAMETER_INTEGER: "integer_value",
+    ParameterType.PARAMETER_DOUBLE: "double_value",
+    ParameterType.PARAMETER_STRING: "string_value",
+    ParameterType.PARAMETER_BYTE_ARRAY: "byte_array_value",
+    ParameterType.PARAMETER_BOOL_ARRAY: "bool_array_value",
+    ParameterType.PARAMETER_INTEGER_ARRAY: "integer_array_value",
+    ParameterType.PARAMETER_DOUBLE_ARRAY: "double_array_value",
+    ParameterType.PARAMETER_STRING_ARRAY: "string_array_value",
+}
+
+
+def from_parameter_value(v: ParameterValue) -> Any:
+    """The Python value held by a ParameterValue (None when unset)."""
+    field = _FIELDS.get(v.type)
+    if field is None:
+        return None
+    value = getattr(v, field)
+    return list(value) if v.type >= ParameterType.PARAMETER_BYTE_ARRAY else value
+
+
+def parse_value(text: str) -> ParameterValue:
+    """A ParameterValue from command-line text, typed as `ros2 param set` does (YAML)."""
+    value = yaml.safe_load(text)
+    pv = ParameterValue()
+    if isinstance(value, bool):
+        pv.type, pv.bool_value = ParameterType.PARAMETER_BOOL, value
+    elif isinstance(value, int):
+        pv.type, pv.integer_value = ParameterType.PARAMETER_INTEGER, value
+    elif isinstance(value, float):
+        pv.type, pv.double_value = ParameterType.PARAMETER_DOUBLE, value
+    elif isinstance(value, list) and value and all(isinstance(x, bool) for x in value):
+        pv.type, pv.bool_array_value = ParameterType.PARAMETER_BOOL_ARRAY, value
+    elif isinstance(value, list) and value and all(type(x) is int for x in value):
+        pv.type, pv.integer_array_value = ParameterType.PARAMETER_INTEGER_ARRAY, value
+    elif isinstance(value, list) and all(isinstance(x, int | float) for x in value):
+        pv.type = ParameterType.PARAMETER_DOUBLE_ARRAY
+        pv.double_array_value = [float(x) for x in value]
+    elif isinstance(value, list):
+        pv.type, pv.string_array_value = (
+            ParameterType.PARAMETER_STRING_ARRAY,
+            [str(x) for x in value],
+        )
+    else:
+        pv.type, pv.string_value = ParameterType.PARAMETER_STRING, text
+    return pv
+
+
+class ParamClient:
+    """Synchronous client of one node's parameter services."""
+
+    def __init__(self, node: Node, target: str, timeout: float = 5.0) -> None:
+        self.node, self.target, self.timeout = node, target.rstrip("/"), timeout
+        if not self.target.startswith("/"):
+            self.target = "/" + self.target
+
+    def _call(self, srv_type: Any, suffix: str, request: Any) -> Any:
+        client = self.node.create_client(srv_type, f"{self.target}/{suffix}")
+        try:
+            if not client.wait_for_service(timeout_sec=self.timeout):
+                raise TimeoutError(f"{self.target}/{suffix} not available (is the node running?)")
+            future = client.call_async(request)
+            rclpy.spin_until_future_complete(self.node, future, timeout_sec=self.timeout)
+            if not future.done():
+                raise TimeoutError(f"{self.target}/{suffix} did not answer in {self.timeout} s")
+            return future.result()
+        finally:
+            self.node.destroy_client(client)
+
+    def list(self) -> list[str]:
+        return sorted(
+            self._call(ListParameters, "list_parameters", ListParameters.Request()).result.names
+        )
+
+    def get(self, names: list[str]) -> dict[str, Any]:
+        res = self._call(GetParameters, "get_parameters", GetParameters.Request(names=names))
+        return {n: from_parameter_value(v) for n, v in zip(names, res.values, strict=True)}
+
+    def set(self, name: str, value: ParameterValue) -> tuple[bool, str]:
+        req = SetParameters.Request(parameters=[Parameter(name=name, value=value)])
+        r = self._call(SetParameters, "set_parameters", req).results[0]
+        return bool(r.successful), str(r.reason)
+
+    def describe(self, names: list[str]) -> list[Any]:
+        req = DescribeParameters.Request(names=names)
+        return list(self._call(DescribeParameters, "describe_parameters", req).descriptors)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(
+        prog="param", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
+    )
+    ap.add_argument("verb", choices=("list", "get", "set", "describe", "dump"))
+    ap.add_argument("node", help="node name, e.g. /cdpr_force_node")
+    ap.add_argument("name", nargs="?", help="parameter name")
+    ap.add_argument("value", nargs="?", help="new value (YAML: 5.0, [0.7, 0.7], auto, true)")
+    ap.add_argument("--timeout", type=float, default=5.0, help="service timeout [s]")
+    args = ap.parse_args(rclpy.utilities.remove_ros_args(sys.argv[1:] if argv is None else argv))
+    if args.verb in ("get", "set", "describe") and not args.name:
+        ap.error(f"'{args.verb}' needs a parameter name")
+    if args.verb == "set" and args.value is None:
+        ap.error("'set' needs a value")
+    rclpy.init()
+    node = Node("cdpr_param_tool", start_parameter_services=False)
+    client = ParamClient(node, args.node, args.timeout)
+    try:
+        if args.verb == "list":
+            print("\n".join(client.list()))
+        elif args.verb == "get":
+            print(client.get([args.name])[args.name])
+        elif args.verb == "dump":
+            names = client.list()
+            values = client.get(names)
+            print(
+                yaml.safe_dump(
+                    {client.target.lstrip("/"): {"ros__parameters": values}}, sort_keys=True
+                ),
+                end="",
+            )
+        elif args.verb == "describe":
+            d = client.describe([args.name])[0]
+            print(f"{d.name}: {d.description}")
+            for r in d.floating_point_range:
+                print(f"  range: {r.from_value} .. {r.to_value}")
+            for r in d.integer_range:
+                print(f"  range: {r.from_value} .. {r.to_value}")
+            if d.read_only:
+                print("  read-only")
+        else:
+            ok, reason = client.set(args.name, parse_value(args.value))
+            print("Set parameter successful" if ok else f"Setting parameter failed: {reason}")
+            return 0 if ok else 1
+        return 0
+    except TimeoutError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 2
+    finally:
+        node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    sys.exit(main())
