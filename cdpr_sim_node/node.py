@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import array
 import math
+import signal
 import threading
 import time
 from collections import deque
@@ -35,7 +36,6 @@ from typing import Any
 
 import numpy as np
 import rclpy
-from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
 from numpy.typing import NDArray
 from rcl_interfaces.msg import (
     FloatingPointRange,
@@ -47,10 +47,12 @@ from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
+from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import UInt16
 
 from cdpr_force_node.errors import CdprError, ConfigError
 from cdpr_force_node.robot import RobotModel, load_robot
+from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
 from cdpr_tools.topics import CABLE_BREAK, REQUEST_BREAK, SETPOINT, STATE
 
 from .dynamics import (
@@ -174,7 +176,7 @@ PARAMS: tuple[ParamSpec, ...] = (
         "break_time",
         -1.0,
         "Scheduled break of cable break_cable at this motion time [s] (from the release of "
-        "the hold); negative = never",
+        "the hold); fires once; negative = never",
         range=(-1.0e9, 1.0e9),
     ),
     ParamSpec(
@@ -332,6 +334,7 @@ class SimNode(Node):
         self._break_fired = False
         self.step = 0
         self.finished = threading.Event()
+        self.failed = False
         self._stop = threading.Event()
         self._lateness = np.zeros(_RING_MASK + 1)  # ring buffer of wake-up lateness [s]
         self._reanchors = 0
@@ -448,6 +451,10 @@ class SimNode(Node):
                 remaining = deadline - time.monotonic_ns()
                 if remaining > 0:
                     time.sleep(remaining * 1e-9)
+        except Exception as err:  # a bug: report it and let main() exit non-zero
+            self.failed = True
+            self.get_logger().fatal(f"stepping thread died at step {self.step}: {err!r}")
+            raise
         finally:
             self.finished.set()
 
@@ -555,9 +562,19 @@ def _make_executor() -> Callable[[], Any]:
     return EventsExecutor
 
 
+def _interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
 def main(args: list[str] | None = None) -> int:
-    """Entry point ``sim_node``: runs until max_duration, Ctrl-C or an external shutdown."""
-    rclpy.init(args=args)
+    """Entry point ``sim_node``: runs until max_duration, SIGINT/SIGTERM or external shutdown.
+
+    SIGINT and SIGTERM raise KeyboardInterrupt in the main thread (rclpy's own handler is
+    off), so the context is still valid for the final log line and destroy_node.
+    """
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGINT, _interrupt)
+    signal.signal(signal.SIGTERM, _interrupt)
     node: SimNode | None = None
     code = 0
     try:
@@ -586,6 +603,7 @@ def main(args: list[str] | None = None) -> int:
                     stats.get("reanchors", 0.0),
                 )
             )
+            code = code or int(node.failed)
             node.destroy_node()
         rclpy.try_shutdown()
     return code

@@ -18,13 +18,13 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 pytest.importorskip("cdpr_msgs")
 
-from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint  # noqa: E402
 from rcl_interfaces.msg import Parameter as ParameterMsg  # noqa: E402
 from rcl_interfaces.msg import ParameterType, ParameterValue  # noqa: E402
 from rcl_interfaces.srv import GetParameters, SetParameters  # noqa: E402
 from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from std_msgs.msg import UInt16  # noqa: E402
 
+from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint  # noqa: E402
 from cdpr_sim_node.node import PARAMS, Params, check_params  # noqa: E402
 from cdpr_tools.topics import CABLE_BREAK, REQUEST_BREAK, SETPOINT, STATE  # noqa: E402
 
@@ -348,8 +348,8 @@ def test_bad_parameter_sets_are_rejected_with_a_reason(start_sim, probe) -> None
     assert set_one("publish_every", 4).successful  # a good one is applied
     probe.states.clear()
     assert probe.spin_until(lambda: len(probe.states) >= 20, 5.0)
-    steps = [m.step for _, m in probe.states]
-    assert all(s % 4 == 0 for s in steps) and steps == sorted(steps)
+    steps = [m.step for _, m in probe.states[-10:]]  # older ones may still be in flight
+    assert all(s % 4 == 0 for s in steps) and steps == sorted(steps), steps
     assert set_one("break_cable", 4).successful
     assert get(["break_cable"])[0].integer_value == 4
     assert sim.proc.poll() is None, sim.output()
