@@ -9,6 +9,7 @@ potential field of the controller).
 from __future__ import annotations
 
 import math
+import numbers
 from dataclasses import dataclass, field, replace
 from enum import IntEnum, StrEnum
 
@@ -142,7 +143,7 @@ def _limits(f_min: ArrayLike, f_max: ArrayLike, m: int) -> tuple[FloatArray, Flo
 
 
 def _check_p(p: float) -> float:
-    if not (isinstance(p, int | float | np.floating) and math.isfinite(p) and p > 0):
+    if isinstance(p, bool) or not (isinstance(p, numbers.Real) and math.isfinite(p) and p > 0):
         raise InputError(f"p must be a finite number > 0, got {p!r}")
     return float(p)
 
@@ -175,7 +176,7 @@ def nearest_corner(
     FE = box_corners(lo, hi)
     fac = gram_factor(AT)
     d2 = corner_distances_sq(FE @ AT.T, w, fac.G_pinv)
-    return blend_corners(FE, corner_weights(d2, p, (d_tol * float(hi.max())) ** 2))
+    return blend_corners(FE, corner_weights(d2, p, (d_tol * float(hi.max())) ** 2), lo, hi)
 
 
 def puncture(
@@ -386,4 +387,6 @@ class ForceDistributor:
         if FE is None:
             raise InputError("nearest corner supports at most 20 active cables")
         d2 = corner_distances_sq(FE @ A.T, w, fac.G_pinv)
-        return blend_corners(FE, corner_weights(d2, self.config.p, self._d_tol_sq))
+        return blend_corners(
+            FE, corner_weights(d2, self.config.p, self._d_tol_sq), self._lo_a, self._hi_a
+        )

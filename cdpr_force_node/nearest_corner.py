@@ -71,6 +71,11 @@ def corner_weights(d2: FloatArray, p: float, d_tol_sq: float) -> FloatArray:
     return g / g.sum()
 
 
-def blend_corners(FE: FloatArray, weights: FloatArray) -> FloatArray:
-    """f = sum_j F_E,j g_j / G (eq. 13): a convex combination of corners, so it is in the box."""
-    return weights @ FE
+def blend_corners(
+    FE: FloatArray, weights: FloatArray, f_min: FloatArray, f_max: FloatArray
+) -> FloatArray:
+    """f = sum_j F_E,j g_j / G (eq. 13): a convex combination of corners, so it is in the box.
+
+    The clip only removes rounding (~1e-13 N) that would otherwise step over a bound.
+    """
+    return np.clip(weights @ FE, f_min, f_max)

@@ -16,13 +16,13 @@ from typing import Any
 
 import numpy as np
 import rclpy
-from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
+from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
 from cdpr_tools import topics
 from cdpr_tools.ros_params import check_value, declare_params
 

@@ -225,8 +225,7 @@ def _positive(value: Any, key: str) -> float:
 
 
 def _limits(f_min: Any, f_max: Any, m: int) -> tuple[FloatArray, FloatArray]:
-    lo = np.broadcast_to(np.asarray(f_min, dtype=float), (m,)).copy()
-    hi = np.broadcast_to(np.asarray(f_max, dtype=float), (m,)).copy()
+    lo, hi = _limit(f_min, "f_min", m), _limit(f_max, "f_max", m)
     if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
         raise ConfigError("'f_min'/'f_max' contain NaN or Inf")
     bad = np.flatnonzero(lo >= hi)
@@ -236,6 +235,18 @@ def _limits(f_min: Any, f_max: Any, m: int) -> tuple[FloatArray, FloatArray]:
     if np.any(lo < 0.0):
         raise ConfigError("'f_min' must be >= 0 N: cables can only pull")
     return lo, hi
+
+
+def _limit(value: Any, key: str, m: int) -> FloatArray:
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"'{key}' must be a number [N] or {m} numbers, got {value!r}") from err
+    if arr.ndim > 1 or (arr.ndim == 1 and arr.shape[0] != m):
+        raise ConfigError(
+            f"'{key}' must be a scalar or have one value per cable ({m}), got shape {arr.shape}"
+        )
+    return np.broadcast_to(arr, (m,)).copy()
 
 
 def _inertia(value: Any, dof: int) -> FloatArray:

@@ -32,13 +32,16 @@ class GramFactor(NamedTuple):
     cond: float
 
 
-def gram_factor(AT: FloatArray, rank_tol: float = 1e-10) -> GramFactor:
+def gram_factor(AT: FloatArray, rank_tol: float = 1e-6) -> GramFactor:
     """Factorise A^T A once per cycle.
 
     Parameters
     ----------
     AT : (n, m) ndarray   structure matrix A^T.
-    rank_tol : float      singular values below rank_tol * sigma_max count as zero.
+    rank_tol : float      singular values below rank_tol * sigma_max count as zero. The
+        eigenvalues of A^T A carry rounding of ~eps * lambda_max, i.e. ~1e-8 sigma_max in
+        singular values, so rank_tol must stay well above 1e-8; a CDPR pose with
+        cond(A^T) > 1e6 is singular for any practical purpose.
     """
     lam, Q = np.linalg.eigh(AT @ AT.T)
     lam_max = lam[-1]
