@@ -1,0 +1,28 @@
+# Section 4.3, Figs. 5 and 6 of Boumann & Bruckmann 2020: r = 2 rescue after a cable break.
+name: r2_rescue
+description: >
+  Planar 1 kg point mass; the top-left winch (index 1) of the 5-winch paper_r2_frame breaks
+  at t = 0, leaving 4 cables (r = 2, paper_planar_4). Start at rest outside the post-break
+  static workspace, goal inside it, p = 20, puncture then nearest corner.
+robot: ../robots/paper_r2_frame.yaml   # pulley coordinates ASSUMED, see there
+start: {pose: [0.35, 0.8], velocity: [0.0, 0.0]}
+goal: [0.75, 0.75]
+break: {time: 0.0, cable: 1}
+method: auto
+feasible_method: puncture
+p: 20
+gains: {zeta: 400.0, rho0: 0.2, Dp: 110.0}
+duration: 3.0
+dt: 0.001
+command_delay: 1
+goal_tolerance: {position: 0.005, speed: 0.05}
+workspace: {grid: [41, 41]}
+paper:
+  figures: [5, 6]
+  first_feasible_s: 0.015
+  leaves_wfw_again_s: 0.04
+  nearest_corner_until_s: 0.14
+  at_goal_s: 0.2
+  stopped_s: 0.22
+  first_reaches_goal_s: 0.07
+  peak_speed_mps: 7.0
