@@ -9,6 +9,7 @@ arbitrary random matrices.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 
 import numpy as np
 from hypothesis import strategies as st
@@ -150,3 +151,6 @@ def ipanema(r_p):
     AT = structure_matrix_ref(6, np.array(IPANEMA_BASE, float), np.array(IPANEMA_PLATFORM), x)
     w = np.array([0.0, 0.0, -25.0 * 9.81, 0.0, 0.0, 0.0])
     return AT, w, np.full(8, 10.0), np.full(8, 720.0)
+
+
+ROBOT_DIR_HINT = Path(__file__).resolve().parents[1] / "config" / "robots"
