@@ -18,6 +18,7 @@ import numpy as np
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
+from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
@@ -216,7 +217,12 @@ class ForceNode(Node):
         period = 1.0 / self.rt_params.control_rate
         deadline = time.monotonic()
         while self._running and rclpy.ok(context=self.context):
-            self.tick()
+            try:
+                self.tick()
+            except RCLError:
+                if rclpy.ok(context=self.context):
+                    raise
+                return  # shutting down: the publishers' context is gone
             period = 1.0 / self.rt_params.control_rate
             deadline += period
             delay = deadline - time.monotonic()

@@ -17,8 +17,8 @@ Before the first valid setpoint arrives the node either holds the platform fixed
 initial state (``hold_until_first_setpoint`` true, the default: the run does not depend on
 which process starts first) or lets it hang in the minimum tensions f_min of the intact
 cables. While held, the step counter and the stamps advance but simulated motion time does
-not: ``break_time`` is measured in motion time (from the release), ``max_duration`` in steps
-since the node started.
+not: ``break_time`` and ``max_duration`` are measured in motion time (from the release);
+``hold_timeout`` bounds the wait for the controller.
 """
 
 from __future__ import annotations
@@ -194,15 +194,32 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec(
         "max_duration",
         0.0,
-        "Stop the node after this much simulated time since start [s]; 0 = run forever",
+        "Stop the node after this much simulated motion time (after the hold) [s]; 0 = run forever",
+        range=(0.0, 1.0e9),
+    ),
+    ParamSpec(
+        "hold_timeout",
+        0.0,
+        "With max_duration set: give up (exit code 3) if still holding after this many "
+        "steps' worth of time [s]; 0 = wait forever",
+        read_only=True,
         range=(0.0, 1.0e9),
     ),
     ParamSpec(
         "hold_until_first_setpoint",
         True,
-        "Hold the platform fixed until the first valid setpoint (true) or hang it in f_min "
+        "Hold the platform fixed until the first valid setpoint that is not a safe hold "
+        "(true) or hang it in f_min "
         "of the intact cables (false) [-]",
         read_only=True,
+    ),
+    ParamSpec(
+        "wait_for_subscribers",
+        0,
+        "Keep holding until this many subscribers (controller, recorder, ...) are matched on "
+        "the platform state topic, so none of them misses the start of the motion [-]",
+        read_only=True,
+        range=(0, 100),
     ),
     ParamSpec(
         "frame_id",
@@ -227,7 +244,9 @@ class Params:
     break_cable: int
     publish_every: int
     max_duration: float
+    hold_timeout: float
     hold_until_first_setpoint: bool
+    wait_for_subscribers: int
     frame_id: str
 
     @classmethod
@@ -399,6 +418,11 @@ class SimNode(Node):
                 "setpoint has negative forces: applied as 0 N (cables cannot push)",
                 throttle_duration_sec=_WARN_PERIOD_S,
             )
+        if self.latest_command is None and (
+            msg.method == WinchSetpoint.METHOD_SAFE_HOLD
+            or self._pub_state.get_subscription_count() < self.rt_params.wait_for_subscribers
+        ):
+            return  # controller without state yet, or a listener not matched: keep holding
         self.latest_command = f
 
     def _on_request_break(self, msg: UInt16) -> None:
@@ -445,7 +469,15 @@ class SimNode(Node):
                 self.step += 1
                 if self.step % p.publish_every == 0:
                     self._publish_state(stamp0 + self.step * dt_ns)
-                if p.max_duration > 0.0 and self.step * dt >= p.max_duration - 0.5 * dt:
+                if p.max_duration > 0.0 and self.latest_state.t >= p.max_duration - 0.5 * dt:
+                    break
+                if (
+                    p.hold_timeout > 0.0
+                    and self.latest_command is None
+                    and self.step * dt >= p.hold_timeout
+                ):
+                    self.failed = True
+                    self.get_logger().error(f"no controller setpoint after {p.hold_timeout} s")
                     break
                 deadline = anchor + round((self.step - anchor_step) * dt_ns / rtf)
                 remaining = deadline - time.monotonic_ns()

@@ -48,8 +48,9 @@ def _stamp_ns(stamp) -> int:
 
 def load_run(path: str | Path) -> RunData:
     """Read the platform state, setpoints and breaks of a bag."""
-    from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
     from rclpy.serialization import deserialize_message
+
+    from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
 
     reader = BagReader(path)
     states, sets, breaks = [], [], []
@@ -212,12 +213,12 @@ def plot_fig6(
     ax[1].plot(run.t_state[ts], np.linalg.norm(run.vel[ts], axis=1), "k--", lw=0.8, label="|v|")
     ax[0].set_ylabel("position [m]")
     ax[1].set_ylabel("velocity [m/s]")
-    nc = run.method[tf] != 0
-    ax[2].step(run.t_set[tf], np.where(run.wrench_met[tf], 0, 1), where="post")
-    ax[2].set_yticks(
-        [0, 1],
-        ["feasible\n(puncture)", "outside WFW\n(" + ("nearest corner" if nc.any() else "-") + ")"],
-    )
+    names = ["puncture", "improved_closed_form", "nearest_corner", "slack_qp", "safe_hold"]
+    used = sorted(set(run.method[tf].tolist()) | {0, 2})
+    level = {m: k for k, m in enumerate(used)}
+    ax[2].step(run.t_set[tf], [level[m] for m in run.method[tf]], where="post")
+    ax[2].set_yticks(range(len(used)), [names[m].replace("_", " ") for m in used])
+    ax[2].set_ylim(-0.3, len(used) - 0.7)
     ax[2].set_ylabel("method")
     for i in range(run.forces.shape[1]):
         ax[3].plot(run.t_set[tf], run.forces[tf, i], label=f"f{i + 1}", lw=1)

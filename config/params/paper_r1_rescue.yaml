@@ -7,8 +7,10 @@ cdpr_sim_node:
     step_size: 0.001                 # s
     break_time: 0.0                  # s
     break_cable: 1                   # upper-left winch
-    max_duration: 1.5                # s
+    max_duration: 3.0                # s of motion time
+    hold_timeout: 60.0               # s
     hold_until_first_setpoint: true
+    wait_for_subscribers: 2          # force node + recorder matched before the motion starts
 
 cdpr_force_node:
   ros__parameters:

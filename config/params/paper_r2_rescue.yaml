@@ -9,8 +9,10 @@ cdpr_sim_node:
     step_size: 0.001                 # s (Euler-Cromer, 1 ms)
     break_time: 0.0                  # s: the break has happened when the motion starts
     break_cable: 1                   # top-left winch
-    max_duration: 1.5                # s of simulated time, then the sim exits
+    max_duration: 3.0                # s of motion time, then the sim exits
+    hold_timeout: 60.0               # s: give up if no controller shows up
     hold_until_first_setpoint: true
+    wait_for_subscribers: 2          # force node + recorder matched before the motion starts
 
 cdpr_force_node:
   ros__parameters:
