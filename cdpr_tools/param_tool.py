@@ -18,6 +18,7 @@ import rclpy
 import yaml
 from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import DescribeParameters, GetParameters, ListParameters, SetParameters
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
 __all__ = ["ParamClient", "from_parameter_value", "main", "parse_value"]
@@ -85,7 +86,8 @@ class ParamClient:
             if not client.wait_for_service(timeout_sec=self.timeout):
                 raise TimeoutError(f"{self.target}/{suffix} not available (is the node running?)")
             future = client.call_async(request)
-            rclpy.spin_until_future_complete(self.node, future, timeout_sec=self.timeout)
+            executor = SingleThreadedExecutor(context=self.node.context)
+            rclpy.spin_until_future_complete(self.node, future, executor, self.timeout)
             if not future.done():
                 raise TimeoutError(f"{self.target}/{suffix} did not answer in {self.timeout} s")
             return future.result()

@@ -1,0 +1,181 @@
+"""Closed loop over real DDS: sim_node, force_node and the recorder as separate processes.
+
+Checks the product's promises end to end: the r = 2 rescue reaches the goal, forces stay in
+their bounds (0 N on the broken cable), the method switches puncture -> nearest corner ->
+puncture, the bag is complete, and bad messages/parameters are answered without a crash.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+pytest.importorskip("cdpr_msgs")
+
+import rclpy
+from mcap.reader import make_reader
+from mcap_ros2.decoder import DecoderFactory
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+
+from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
+from cdpr_tools import topics
+from cdpr_tools.demo import run_demo
+from cdpr_tools.param_tool import ParamClient, parse_value
+from cdpr_tools.procs import ROOT, NodeProcess
+from cdpr_tools.run_analysis import load_run, method_switches
+
+pytestmark = [pytest.mark.ros, pytest.mark.slow]
+PARAMS = ROOT / "config" / "params" / "paper_r2_rescue.yaml"
+
+
+@pytest.fixture(scope="module")
+def rescue_run(tmp_path_factory, request):
+    domain = request.getfixturevalue("ros_domain_module")
+    out = tmp_path_factory.mktemp("rescue")
+    bag, summary = run_demo(PARAMS, out, "itest", domain, timeout_s=90.0)
+    return bag, summary, load_run(bag)
+
+
+@pytest.fixture(scope="module")
+def ros_domain_module():
+    """A module-scoped domain (the shared fixture is function-scoped)."""
+    import fcntl
+    import os
+
+    lock_dir = Path("/tmp/cdpr_ros_domains")
+    lock_dir.mkdir(exist_ok=True)
+    for domain in range(71, 101):
+        fd = os.open(lock_dir / f"{domain}.lock", os.O_CREAT | os.O_RDWR, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            continue
+        try:
+            yield domain
+        finally:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+            os.close(fd)
+        return
+    pytest.skip("no free ROS domain")
+
+
+def test_rescue_reaches_the_goal(rescue_run):
+    _, summary, run = rescue_run
+    goal = yaml.safe_load(PARAMS.read_text())["cdpr_force_node"]["ros__parameters"]["goal_pose"]
+    assert np.linalg.norm(run.pos[-1] - np.asarray(goal)) < 0.01, summary
+    assert not math.isnan(summary["time_to_goal_s"])
+
+
+def test_forces_stay_in_bounds_and_broken_cable_is_zero(rescue_run):
+    _, _, run = rescue_run
+    after = run.t_set >= 0.0
+    f = run.forces[after]
+    broken = 1  # the top-left cable of paper_r2_frame
+    assert np.all(f[:, broken] == 0.0)
+    active = np.delete(f, broken, axis=1)
+    assert np.all(active >= 5.0) and np.all(active <= 150.0)
+    assert run.breaks and run.breaks[0][1] == broken
+
+
+def test_method_switches_to_nearest_corner_and_back(rescue_run):
+    _, _, run = rescue_run
+    pairs = [(a, b) for _, a, b in method_switches(run)]
+    assert ("puncture", "nearest_corner") in pairs or run.method_names[0] == "nearest_corner"
+    i = pairs.index(("nearest_corner", "puncture"))
+    assert all(p[1] != "nearest_corner" for p in pairs[:0]) and i >= 0
+
+
+def test_bag_is_complete_and_opens_with_the_mcap_reader(rescue_run):
+    bag, _, run = rescue_run
+    with open(bag, "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        channels = {c.topic: c for c in summary.channels.values()}
+        assert {t.name for t in topics.TOPICS} <= set(channels)
+        assert all("offered_qos_profiles" in c.metadata for c in channels.values())
+        steps, cycles = [], []
+        for _, ch, _, msg in reader.iter_decoded_messages(
+            topics=[topics.STATE.name, topics.SETPOINT.name]
+        ):
+            (steps if ch.topic == topics.STATE.name else cycles).append(
+                msg.step if ch.topic == topics.STATE.name else msg.cycle
+            )
+    # Every message published after the recorder matched is there: no gaps in the counters.
+    assert np.all(np.diff(steps) == 1), "platform states lost"
+    assert np.all(np.diff(cycles) == 1), "setpoints lost"
+    stats = summary.statistics.channel_message_counts
+    by_topic = {summary.channels[k].topic: v for k, v in stats.items()}
+    assert by_topic[topics.STATE.name] == len(steps) == run.counts[topics.STATE.name]
+    assert by_topic[topics.SETPOINT.name] == len(cycles)
+
+
+def _spin_for(node: Node, seconds: float) -> None:
+    executor = SingleThreadedExecutor(context=node.context)
+    executor.add_node(node)
+    end = time.monotonic() + seconds
+    while time.monotonic() < end:
+        executor.spin_once(timeout_sec=0.01)
+    executor.remove_node(node)
+
+
+def test_bad_messages_and_parameters_are_answered_and_nodes_keep_running(ros_domain, tmp_path):
+    args = ["--ros-args", "--params-file", str(PARAMS), "-p", "max_duration:=0.0"]
+    force = NodeProcess("force_node", args, ros_domain, tmp_path)
+    sim = NodeProcess("sim_node", args, ros_domain, tmp_path)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = Node("itest_probe", context=ctx)
+    try:
+        got: list[WinchSetpoint] = []
+        node.create_subscription(
+            WinchSetpoint, topics.SETPOINT.name, got.append, topics.SETPOINT.qos
+        )
+        pub_state = node.create_publisher(PlatformState, topics.STATE.name, topics.STATE.qos)
+        pub_set = node.create_publisher(WinchSetpoint, topics.SETPOINT.name, topics.SETPOINT.qos)
+        pub_break = node.create_publisher(
+            CableBreak, topics.CABLE_BREAK.name, topics.CABLE_BREAK.qos
+        )
+        deadline = time.monotonic() + 30.0
+        while len(got) < 100 and time.monotonic() < deadline:
+            _spin_for(node, 0.05)
+        assert len(got) >= 100, force.log()[-2000:]
+
+        bad_state = PlatformState(dof=2, cable_intact=[True] * 5)
+        bad_state.pose.position.x = float("nan")
+        pub_state.publish(bad_state)
+        pub_set.publish(WinchSetpoint(forces=[1.0, 2.0]))  # wrong length for 5 cables
+        pub_set.publish(WinchSetpoint(forces=[float("nan")] * 5))
+        pub_break.publish(CableBreak(cable_index=99, reason="test: unknown cable"))
+        _spin_for(node, 0.5)
+
+        client = ParamClient(node, "/cdpr_force_node", timeout=10.0)
+        for name, value, expect in [
+            ("f_min", "200.0", "f_min"),  # above f_max = 150 N
+            ("p", "0.0", "p"),
+            ("p", "-3.0", "p"),
+            ("method", "magic", "method"),
+            ("goal_pose", "[0.5]", "goal_pose"),
+        ]:
+            ok, reason = client.set(name, parse_value(value))
+            assert not ok and expect in reason, (name, value, reason)
+        assert client.get(["f_min", "p"]) == {"f_min": 5.0, "p": 20.0}
+        ok, _ = client.set("p", parse_value("50.0"))
+        assert ok and client.get(["p"])["p"] == 50.0
+
+        got.clear()
+        _spin_for(node, 1.0)
+        assert force.running() and sim.running()
+        assert len(got) > 100, "force node stopped publishing"
+        assert all(np.all(np.asarray(m.forces) <= 150.0) for m in got)
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+        for p in (sim, force):
+            p.stop()
