@@ -39,6 +39,17 @@ __all__ = ["ForceNode", "main"]
 _METHOD_NAMES = {p: p.name.lower() for p in Producer}
 
 
+def _robot_defaults(robot: RobotModel) -> dict[str, Any]:
+    goal = np.zeros(robot.pose_size)
+    if robot.workspace is not None:
+        goal[: robot.workspace.shape[0]] = robot.workspace.mean(axis=1)
+    return {
+        "f_min": float(robot.f_min.min()),
+        "f_max": float(robot.f_max.max()),
+        "goal_pose": goal.tolist(),
+    }
+
+
 class _Stats:
     """Loop timing statistics, written by the tick, read by the diagnostics timer."""
 
@@ -56,8 +67,17 @@ class ForceNode(Node):
     def __init__(self, **kwargs: Any) -> None:
         super().__init__("cdpr_force_node", **kwargs)
         self._specs = {s.name: s for s in FORCE_PARAMS()}
-        values = declare_params(self, list(self._specs.values()))
+        robot_spec = self._specs["robot_file"]
+        values = declare_params(self, [robot_spec])
         self.robot: RobotModel = load_robot(resolve_robot_file(values["robot_file"]))
+        # Defaults that only the robot knows: its force limits and its workspace centre.
+        values.update(
+            declare_params(
+                self,
+                [s for s in self._specs.values() if s is not robot_spec],
+                overrides=_robot_defaults(self.robot),
+            )
+        )
         if values["goal_pose"] and len(values["goal_pose"]) != self.robot.pose_size:
             raise CdprError(
                 f"goal_pose has {len(values['goal_pose'])} entries, robot "

@@ -77,11 +77,14 @@ def _spec():  # built lazily so the maths package does not import rclpy at impor
           "used by auto/auto_qp", choices=FEASIBLE_METHODS),
         S("p", "double", 20.0, "nearest-corner exponent p of g_j = (L/d_j)^p (eq. 12)",
           low=0.0, high=1.0e6, low_open=True),
-        S("f_min", "double", 5.0, "minimum cable force (all cables)", unit="N", low=0.0,
+        S("f_min", "double", 5.0, "minimum cable force (all cables); default: the robot "
+          "file's", unit="N", low=0.0,
           high=1.0e6),
-        S("f_max", "double", 150.0, "maximum cable force (all cables), must exceed f_min",
+        S("f_max", "double", 150.0, "maximum cable force (all cables), must exceed f_min; "
+          "default: the robot file's",
           unit="N", low=0.0, high=1.0e6, low_open=True),
-        S("goal_pose", "double_array", [0.75, 0.75], "goal pose of the attractive field: "
+        S("goal_pose", "double_array", [0.75, 0.75], "goal pose of the attractive field "
+          "(default: the workspace centre): "
           "[x, y] (dof 2), [x, y, theta] (dof 3), [x, y, z, roll, pitch, yaw] (dof 6)",
           unit="m, rad"),
         S("zeta", "double", 400.0, "attractive field scaling zeta (eq. 14)", unit="N/m",
