@@ -227,7 +227,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.mcap:
         from .scenario_mcap import write_mcap  # needs the ROS environment (scripts/env.sh)
 
-        write_mcap(res, out / f"{sc.name}_mcap")
+        write_mcap(res, out / f"{sc.name}.mcap")
     if not args.no_plots:
         from .scenario_plots import plot_timeseries, plot_trajectories
 
@@ -252,8 +252,9 @@ def _print_run(s: dict[str, Any]) -> None:
     print("  phases            " + ", ".join(
         f"{p['method']} {p['t_start']:.3f}-{p['t_end']:.3f} s" for p in s["phases"]))  # fmt: skip
     for sw in s["switches"]:
+        jump, near = sw["force_jump_N"], sw["typical_step_change_N"]
         print(f"  switch t = {sw['t']:.3f} s  {sw['from']} -> {sw['to']}: jump "
-              f"{sw['force_jump_N']:.2f} N (neighbouring steps {sw['typical_step_change_N']:.2f} N)")  # fmt: skip
+              f"{jump:.2f} N (neighbouring steps {near:.2f} N)")  # fmt: skip
     if s["residual_max"]:
         print(f"  wrench error      max {s['residual_max']:.1f}, rms {s['residual_rms']:.1f} "
               "(steps without a feasible solution)")  # fmt: skip
