@@ -302,14 +302,11 @@ def test_rank_deficient_pose_with_exact_zero_row_is_reported():
     assert not res.wrench_met and res.status == "singular pose" and res.rank == 1
 
 
-SINGULAR_BUG = (
-    "bug: gram_factor's eigenvalue threshold (1e-20 lam_max) is below rounding noise, so this "
-    "rank-deficient A^T is taken as full rank; puncture then returns forces with a residual "
-    "of tens of N and the distributor reports PUNCTURE, wrench_met=True, status 'ok'"
-)
+# Regression for a fixed bug: with gram_factor's old rank threshold (1e-20 lam_max, below
+# rounding noise) these rank-deficient A^T were taken as full rank, puncture returned forces
+# with a residual of tens of N and the distributor reported PUNCTURE, wrench_met=True, "ok".
 
 
-@pytest.mark.xfail(strict=True, reason=SINGULAR_BUG)
 @pytest.mark.parametrize(
     "AT",
     [
@@ -329,7 +326,6 @@ def test_singular_pose_is_reported_not_claimed_as_met(AT):
     assert res.rank == np.linalg.matrix_rank(AT)
 
 
-@pytest.mark.xfail(strict=True, reason=SINGULAR_BUG.replace("this rank", "an m < n"))
 def test_fewer_cables_than_dof_is_reported_not_claimed_as_met():
     AT = np.array([[0.6, 0.7], [-0.7, -0.2], [0.2, 0.0]])  # n = 3, m = 2
     w = np.array([-71.0, 47.0, -10.0])

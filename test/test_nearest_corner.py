@@ -41,7 +41,9 @@ def _in_box(f, lo, hi, rel=0.0):
 @given(pr=problems(r_min=0, r_max=6, m_min=3, m_max=8), p=p_small)
 def test_nearest_corner_equals_bruteforce_formula_small_m(pr, p):
     f = nearest_corner(pr.AT, pr.w, pr.lo, pr.hi, p)
-    _close(f, nearest_corner_ref(pr.AT, pr.w, pr.lo, pr.hi, p), pr.hi)
+    # the core works with (A^T A)^+, so d_j carries ~eps cond^2 relative error, times p in f
+    rel = 1e-9 * max(1.0, p * np.linalg.cond(pr.AT) ** 2 / 1e6)
+    _close(f, nearest_corner_ref(pr.AT, pr.w, pr.lo, pr.hi, p), pr.hi, rel=rel)
 
 
 @settings(max_examples=40, deadline=None)
@@ -76,14 +78,9 @@ def test_docstring_example_exact_rationals():
 def test_nearest_corner_forces_in_bounds_for_any_p(pr, p):
     f = nearest_corner(pr.AT, pr.w, pr.lo, pr.hi, p)
     assert np.all(np.isfinite(f))
-    _in_box(f, pr.lo, pr.hi, rel=1e-12)  # exact bounds: see the xfail test below
+    _in_box(f, pr.lo, pr.hi, rel=1e-12)  # exact bounds: see below
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: blend_corners returns weights @ F_E unclipped; rounding puts forces up to "
-    "~1e-13 N outside [f_min, f_max] although the docstring promises the box (puncture clips)",
-)
 def test_nearest_corner_forces_exactly_in_bounds():
     pr = make_problem(2, 6, 8)  # spatial, m = 8
     f = nearest_corner(pr.AT, pr.w, pr.lo, pr.hi, 1000.0)
@@ -236,15 +233,12 @@ def _ls_blend(AT, w, lo, hi, p):
     return (g / g.sum()) @ FE
 
 
-RANK_BUG = (
-    "bug: gram_factor keeps eigenvalues of A^T A above rank_tol^2 * lam_max = 1e-20 lam_max, "
-    "below eigh's ~1e-16 rounding floor, so for m < n the zero eigenvalue is often kept (rank "
-    "reported n) and (A^T A)^+ gets a ~1e16 component: every d_j^2 gains the same huge "
-    "constant and the result collapses towards the box centre"
-)
+# Regression for a fixed bug: gram_factor thresholded the eigenvalues of A^T A at
+# 1e-20 lam_max, below eigh's ~1e-16 rounding floor, so for m < n the zero eigenvalue was
+# often kept (rank n) and every d_j^2 gained the same huge constant: the result collapsed
+# towards the box centre.
 
 
-@pytest.mark.xfail(strict=True, reason=RANK_BUG)
 def test_fewer_cables_than_dof_minimal_case_weights_by_distance_to_ls_point():
     AT = np.array([[0.6, 0.7], [-0.7, -0.2], [0.2, 0.0]])  # n = 3, m = 2, rank 2
     w = np.array([-71.0, 47.0, -10.0])
@@ -254,7 +248,6 @@ def test_fewer_cables_than_dof_minimal_case_weights_by_distance_to_ls_point():
     np.testing.assert_allclose(nearest_corner(AT, w, lo, hi, 2.0), expected, atol=1e-6)
 
 
-@pytest.mark.xfail(strict=True, reason=RANK_BUG)
 @settings(max_examples=30, deadline=None, derandomize=True)
 @given(seed=seeds, n=st.sampled_from([3, 6]), deficit=st.integers(1, 2), p=p_small)
 def test_fewer_cables_than_dof_weighted_by_distance_to_ls_point(seed, n, deficit, p):
@@ -390,11 +383,7 @@ def test_nonpositive_or_nonfinite_p_raises(p):
         nearest_corner(np.array([[1.0, -1.0]]), np.array([-5.0]), 0.0, 10.0, p)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: _check_p rejects numpy integers (np.int64(3)) "
-    "because it tests isinstance(p, int | float | np.floating)",
-)
 def test_numpy_integer_p_is_accepted():
+    """Regression: _check_p used to reject np.int64 (isinstance int | float | np.floating)."""
     f = nearest_corner(np.array([[1.0, -1.0]]), np.array([-5.0]), 0.0, 10.0, np.int64(2))
     np.testing.assert_allclose(f, [180 / 28, 100 / 28], rtol=1e-15)

@@ -105,12 +105,6 @@ def test_puncture_force_norm_is_never_below_the_min_norm_qp(pr):
     assert np.linalg.norm(f) >= np.linalg.norm(qp) * (1 - 1e-7)
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: gram_factor reports rank 3 for this rank-2 A^T (eigenvalue threshold "
-    "1e-20 lam_max is below eigh's rounding noise), so puncture skips its rank check and "
-    "returns forces with residual (0.73, 0.64, -0.21) for a wrench no forces can produce",
-)
 def test_puncture_with_fewer_cables_than_dof_returns_none_for_unreachable_wrench():
     AT = np.array([[0.6, 0.7], [-0.7, -0.2], [0.2, 0.0]])  # n = 3, m = 2
     w = np.array([-71.0, 47.0, -10.0])  # not in the range of A^T: no exact solution
@@ -118,12 +112,6 @@ def test_puncture_with_fewer_cables_than_dof_returns_none_for_unreachable_wrench
     assert puncture(AT, w, 5.0, 150.0) is None
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: same rank misdetection; even for w in the range of A^T the ~1e16 spurious "
-    "component of (A^T A)^+ amplifies rounding, and puncture returns forces whose residual "
-    "is tens of N",
-)
 @settings(max_examples=40, deadline=None, derandomize=True)
 @given(pr=problems(dofs=(3, 6), r_min=-2, r_max=-1))
 def test_puncture_with_fewer_cables_than_dof_meets_the_wrench_when_it_returns(pr):
@@ -165,24 +153,16 @@ def test_puncture_miss_rate_against_lp_is_below_two_percent(r):
     assert missed <= 0.02 * feasible
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: the improved closed form fixes the MOST VIOLATED cable, which for r = 1 need "
-    "not be the binding one, so puncture returns None for LP-feasible wrenches "
-    "(about 0.5 % of near-boundary r = 1 cases, some deep inside the WFW)",
-)
 def test_puncture_finds_every_lp_feasible_wrench_for_r1():
+    """Regression: with the improved closed form alone ~0.4 % of these were missed."""
     missed, feasible = _miss_rate(1, 600, 0.15)
     assert feasible > 200
     assert missed == 0, f"missed {missed} of {feasible}"
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: improved closed form fixes cable 2 (largest violation) instead of the "
-    "binding cable 1; feasible r = 1 wrench with LP margin 0.2 N reported infeasible",
-)
-def test_puncture_minimal_r1_case_missed_by_improved_closed_form():
+def test_puncture_finds_the_r1_case_the_improved_closed_form_misses():
+    """Regression: the improved closed form fixes cable 2 (largest violation) instead of the
+    binding cable 1 and finds nothing; puncture must still return the min-norm solution."""
     AT = np.array([[1.0, -1.0, -1.0], [-3.0, -2.0, 1.0]])
     w = np.array([2.0, 1.0])
     lo, hi = np.array([1.0, 0.0, 2.0]), np.array([2.0, 8.0, 17.0])

@@ -247,12 +247,6 @@ WRONG_LIMIT_SHAPES = [
 ]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: robot._limits broadcasts f_min/f_max with numpy and lets numpy's ValueError "
-    "('operands could not be broadcast ...', 'could not convert string to float') escape "
-    "instead of a ConfigError naming the key (and load_robot then omits the file name)",
-)
 @pytest.mark.parametrize(
     ("data", "key"), [c[1:] for c in WRONG_LIMIT_SHAPES], ids=[c[0] for c in WRONG_LIMIT_SHAPES]
 )
