@@ -27,12 +27,11 @@ from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
 from cdpr_tools import topics
 from cdpr_tools.ros_params import check_value, declare_params
 
+from .controller import controller_step, safe_hold
 from .distribution import ForceDistributor, Producer
 from .errors import CdprError
-from .geometry import structure_matrix
 from .params import FORCE_PARAMS, ForceParams
 from .robot import RobotModel, load_robot, resolve_robot_file
-from .wrench import desired_wrench
 
 __all__ = ["ForceNode", "main"]
 
@@ -260,31 +259,15 @@ class ForceNode(Node):
         dist = self.distributor
         stale = state is None or (t0 - state[3]) > params.stale_timeout
         self._stale = stale
-        w = np.zeros(self.robot.n)
         if stale:
-            forces, producer, met, residual = self._safe_hold(dist), Producer.SAFE_HOLD, False, w
+            res, w = safe_hold(dist, np.zeros(self.robot.n), "stale state"), np.zeros(self.robot.n)
         else:
-            x, xd = state[0], state[1]
-            try:
-                AT = structure_matrix(self.robot, x)
-                w = desired_wrench(self.robot, x, xd, params.goal_pose, params.gains)
-                res = dist.compute(AT, w)
-                forces, producer, met, residual = (
-                    res.forces,
-                    res.producer,
-                    res.wrench_met,
-                    (res.residual),
-                )
-            except CdprError:
-                forces, producer, met, residual = (
-                    self._safe_hold(dist),
-                    Producer.SAFE_HOLD,
-                    (False),
-                    w,
-                )
+            res, w = controller_step(
+                self.robot, dist, state[0], state[1], params.goal_pose, params.gains
+            )
         compute = time.monotonic() - t0
-        self._publish(forces, producer, met, w, residual, compute, state)
-        self._account(t0, compute, producer)
+        self._publish(res.forces, res.producer, res.wrench_met, w, res.residual, compute, state)
+        self._account(t0, compute, res.producer)
 
     def _apply_pending(self) -> None:
         # called from the 2 kHz tick
@@ -305,10 +288,6 @@ class ForceNode(Node):
             if i not in self._broken:
                 self._broken.add(i)
                 self.distributor.remove_cable(i)
-
-    def _safe_hold(self, dist: ForceDistributor) -> np.ndarray:
-        # called from the 2 kHz tick
-        return np.where(dist.active, dist.f_min, 0.0)
 
     def _publish(self, forces, producer, met, w, residual, compute, state) -> None:
         # called from the 2 kHz tick

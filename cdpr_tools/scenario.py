@@ -33,7 +33,7 @@ from cdpr_force_node.errors import CdprError
 
 from .scenario_config import REPO_ROOT, Scenario, load_scenario
 from .scenario_metrics import summarize
-from .scenario_run import ScenarioResult, controller_step, make_distributor, run_scenario
+from .scenario_run import ScenarioResult, make_distributor, run_scenario, timed_controller_step
 
 __all__ = [
     "Progress",
@@ -174,7 +174,7 @@ def run_timing(
         for k in range(res.t.size):
             for i in np.flatnonzero(~res.intact[k] & dist.active):
                 dist.remove_cable(int(i))
-            _, _, ns = controller_step(
+            _, _, ns = timed_controller_step(
                 scenario.robot, dist, res.x[k], res.x_dot[k], scenario.goal, scenario.gains
             )
             samples[r, k] = ns * 1e-3

@@ -27,25 +27,24 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from cdpr_force_node.controller import controller_step
 from cdpr_force_node.distribution import (
     DistributionResult,
     DistributorConfig,
     ForceDistributor,
-    Producer,
 )
 from cdpr_force_node.errors import CdprError
-from cdpr_force_node.geometry import structure_matrix
 from cdpr_force_node.robot import RobotModel
-from cdpr_force_node.wrench import FieldGains, desired_wrench
+from cdpr_force_node.wrench import FieldGains
 from cdpr_sim_node.dynamics import SimState, break_cable, euler_cromer_step, initial_state
 
 from .scenario_config import Scenario
 
 __all__ = [
     "ScenarioResult",
-    "controller_step",
     "make_distributor",
     "run_scenario",
+    "timed_controller_step",
 ]
 
 FloatArray = NDArray[np.float64]
@@ -64,7 +63,7 @@ def make_distributor(scenario: Scenario) -> ForceDistributor:
     return ForceDistributor(robot.n, robot.f_min, robot.f_max, cfg)
 
 
-def controller_step(
+def timed_controller_step(
     robot: RobotModel,
     distributor: ForceDistributor,
     x: FloatArray,
@@ -72,25 +71,11 @@ def controller_step(
     x_goal: FloatArray,
     gains: FieldGains,
 ) -> tuple[DistributionResult, FloatArray, int]:
-    """One cycle of the force node's tick: A^T(x) (eq. 3), w (eq. 15), distribution.
-
-    Returns (result, w, compute_ns) with compute_ns the wall time of
-    ``distributor.compute`` alone (what the paper's Fig. 7 times). On a CdprError (e.g. a
-    singular pose) the result is the node's safe hold: f_min on the active cables.
-
-    This mirrors ``cdpr_force_node.node.ForceNode.tick``; it belongs in the core so that the
-    node and the runner share one function.
-    """
-    w = np.zeros(robot.n)
-    try:
-        AT = structure_matrix(robot, x)
-        w = desired_wrench(robot, x, x_dot, x_goal, gains)
-        t0 = time.perf_counter_ns()
-        res = distributor.compute(AT, w)
-        return res, w, time.perf_counter_ns() - t0
-    except CdprError as err:
-        hold = np.where(distributor.active, distributor.f_min, 0.0)
-        return DistributionResult(hold, Producer.SAFE_HOLD, False, w, str(err)), w, 0
+    """The force node's cycle (cdpr_force_node.controller.controller_step) and its wall
+    time [ns], which the paper's Fig. 7 reports."""
+    t0 = time.perf_counter_ns()
+    res, w = controller_step(robot, distributor, x, x_dot, x_goal, gains)
+    return res, w, time.perf_counter_ns() - t0
 
 
 @dataclass
@@ -143,7 +128,7 @@ def run_scenario(scenario: Scenario, *, p: float | None = None) -> ScenarioResul
             state = break_cable(state, pending.pop(0).cable)
         for i in np.flatnonzero(~state.intact & dist.active):
             dist.remove_cable(int(i))
-        res, w, ns = controller_step(
+        res, w, ns = timed_controller_step(
             robot, dist, state.x, state.x_dot, scenario.goal, scenario.gains
         )
         out.record(k, state, res, w, ns)
