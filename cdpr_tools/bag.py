@@ -801,6 +801,11 @@ class BagReader:
         return max(times) if times else 0
 
     @property
+    def uncompressed_size(self) -> int:
+        """Bytes of all chunks after decompression (an upper bound of the payload bytes)."""
+        return sum(c.uncompressed_size for f in self._files for c in f.summary.chunk_indexes)
+
+    @property
     def duration_ns(self) -> int:
         """Latest minus earliest log time."""
         return self.end_time_ns - self.start_time_ns

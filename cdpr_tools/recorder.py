@@ -30,6 +30,7 @@ from __future__ import annotations
 import argparse
 import datetime as dt
 import importlib
+import os
 import signal
 import socket
 import sys
@@ -48,7 +49,6 @@ from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
-from rclpy.utilities import remove_ros_args
 
 from cdpr_tools import topics as topic_table
 from cdpr_tools.bag import BagError, BagWriter, normalize_type_name
@@ -79,6 +79,7 @@ class RecorderOptions:
     param_nodes: list[str] = field(default_factory=lambda: list(DEFAULT_PARAM_NODES))
     param_timeout: float = 1.0  # s per node and service call
     executor: str = "events"  # "events" (cheap) or "single" (middleware timestamps)
+    fifo_priority: int = 0  # >0: whole process (executor and DDS threads) SCHED_FIFO
     compression: str = "zstd"
 
 
@@ -395,6 +396,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--param-timeout", type=float, default=d.param_timeout, metavar="SEC")
     p.add_argument("--executor", choices=("single", "events"), default=d.executor)
     p.add_argument("--compression", choices=("zstd", "lz4", "none"), default=d.compression)
+    p.add_argument(
+        "--fifo-priority",
+        type=int,
+        default=d.fifo_priority,
+        metavar="PRIO",
+        help="run the recorder (executor and DDS threads) SCHED_FIFO at PRIO, if allowed, so "
+        "a loaded machine cannot stall it [0=off]",
+    )
     return p
 
 
@@ -414,8 +423,31 @@ def parse_args(argv: Sequence[str]) -> tuple[RecorderOptions, set[str]]:
         param_timeout=ns.param_timeout,
         executor=ns.executor,
         compression=ns.compression,
+        fifo_priority=ns.fifo_priority,
     )
     return opts, given
+
+
+def split_ros_args(argv: Sequence[str]) -> tuple[list[str], list[str]]:
+    """``argv[1:]`` split into (tool options, ``--ros-args … [--]`` sections).
+
+    Unlike ``rclpy.utilities.remove_ros_args`` this keeps ``old:=new`` outside ``--ros-args``
+    (rcl would take it for a deprecated remap rule) for the tool's own options.
+    """
+    cli: list[str] = []
+    ros: list[str] = []
+    in_ros = False
+    for arg in argv[1:]:
+        if arg == "--ros-args":
+            in_ros = True
+            ros.append(arg)
+        elif in_ros:
+            ros.append(arg)
+            if arg == "--":
+                in_ros = False
+        else:
+            cli.append(arg)
+    return cli, ros
 
 
 def _make_executor(kind: str) -> Any:
@@ -429,12 +461,18 @@ def _make_executor(kind: str) -> Any:
 def main(args: Sequence[str] | None = None) -> int:
     """Entry point of ``ros2 run cdpr_control recorder``."""
     argv = list(sys.argv if args is None else args)
-    cli = remove_ros_args(argv)[1:]
+    cli, ros = split_ros_args(argv)
     try:
         opts, given = parse_args(cli)
     except SystemExit as exc:
         return int(exc.code or 0)
-    rclpy.init(args=argv)
+    if opts.fifo_priority > 0:
+        # before rclpy.init: the middleware threads created later inherit the policy
+        try:
+            os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(opts.fifo_priority))
+        except (OSError, AttributeError) as err:
+            print(f"recorder: SCHED_FIFO not allowed ({err}); normal priority", file=sys.stderr)
+    rclpy.init(args=argv[:1] + ros)
     node: Recorder | None = None
     rc = 0
     try:

@@ -11,7 +11,6 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 
 from builtin_interfaces.msg import Time  # noqa: E402
-from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue  # noqa: E402
 from mcap.reader import make_reader  # noqa: E402
 from mcap_ros2.decoder import DecoderFactory  # noqa: E402
@@ -27,6 +26,7 @@ from rclpy.qos import (  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, UInt16  # noqa: E402
 
+from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint  # noqa: E402
 from cdpr_tools import bag  # noqa: E402
 from cdpr_tools.topics import TOPICS  # noqa: E402
 

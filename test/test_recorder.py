@@ -17,7 +17,6 @@ import pytest
 rclpy = pytest.importorskip("rclpy")
 
 import yaml  # noqa: E402
-from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint  # noqa: E402
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus  # noqa: E402
 from rcl_interfaces.msg import ParameterEvent  # noqa: E402
 from rclpy.context import Context  # noqa: E402
@@ -28,6 +27,7 @@ from rclpy.qos import QoSProfile  # noqa: E402
 from rclpy.serialization import deserialize_message, serialize_message  # noqa: E402
 from std_msgs.msg import Float64MultiArray, String, UInt16  # noqa: E402
 
+from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint  # noqa: E402
 from cdpr_tools import topics  # noqa: E402
 from cdpr_tools.bag import BagReader  # noqa: E402
 
