@@ -54,18 +54,18 @@ def improved_closed_form(
     G_pinv = fac.G_pinv
     free = np.ones(m, dtype=bool)
     f = np.empty(m)
-    w_eff = np.asarray(w, dtype=float).copy()
-    f_tol = tol * float(np.max(f_max))
+    w_eff = w
+    f_tol = tol * float(f_max.max())
+    A_F, lo_F, hi_F = AT, f_min, f_max  # the free cables (all of them at first)
     for _ in range(m - n + 1):
-        A_F = AT[:, free]
-        f_m = 0.5 * (f_min[free] + f_max[free])
+        f_m = 0.5 * (lo_F + hi_F)
         f_F = f_m - A_F.T @ (G_pinv @ (w_eff + A_F @ f_m))
-        low = f_min[free] - f_F
-        high = f_F - f_max[free]
+        low = lo_F - f_F
+        high = f_F - hi_F
         viol = np.maximum(low, high)
-        k_local = int(np.argmax(viol))
+        k_local = int(viol.argmax())
         if viol[k_local] <= f_tol:
-            f[free] = np.clip(f_F, f_min[free], f_max[free])
+            f[free] = f_F.clip(lo_F, hi_F)
             return f
         if A_F.shape[1] <= n:
             return None
@@ -80,4 +80,5 @@ def improved_closed_form(
         f[k] = bound
         free[k] = False
         w_eff = w_eff + a_k * bound
+        A_F, lo_F, hi_F = AT[:, free], f_min[free], f_max[free]
     return None

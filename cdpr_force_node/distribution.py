@@ -17,7 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import closed_form as _cf
-from .errors import InputError
+from .errors import InputError, SolverError
 from .nearest_corner import blend_corners, box_corners, corner_distances_sq, corner_weights
 from .puncture import puncture_from_factor
 from .slack_qp import SlackQP
@@ -221,7 +221,12 @@ def slack_qp(
     d1 = _weights(1.0 if D1 is None else D1, n, "D1")
     d2 = _weights(1e-3 if D2 is None else D2, m, "D2")
     ft = 0.5 * (lo + hi) if f_target is None else _vector(f_target, m, "f_target")
-    return SlackQP(n, m, d1, d2).solve(AT, w, lo, hi, ft).f
+    res = SlackQP(n, m, d1, d2).solve(AT, w, lo, hi, ft)
+    if not res.converged:
+        raise SolverError(
+            f"OSQP did not solve the slack QP: {res.status} after {res.iterations} iterations"
+        )
+    return res.f
 
 
 def _weights(value: ArrayLike, size: int, name: str) -> FloatArray:
@@ -332,11 +337,14 @@ class ForceDistributor:
 
         # called from the 2 kHz tick
         """
+        AT, w = np.asarray(AT, dtype=float), np.asarray(w, dtype=float)
         if AT.shape != (self.n, self.m) or w.shape != (self.n,):
             raise InputError(
                 f"expected A^T {(self.n, self.m)} and w ({self.n},), got {AT.shape} and {w.shape}"
             )
-        if not (math.isfinite(float(AT.sum())) and math.isfinite(float(w.sum()))):
+        if not (math.isfinite(float(AT.sum())) and math.isfinite(float(w.sum()))) and not (
+            np.isfinite(AT).all() and np.isfinite(w).all()  # the sum may overflow
+        ):
             raise InputError("A^T or w contains NaN or Inf")
         forces = np.zeros(self.m)
         if self._idx.size == 0:  # every cable broken: nothing to command
@@ -359,9 +367,12 @@ class ForceDistributor:
         if f is None:
             if self._qp is not None and cfg.method in (Method.SLACK_QP, Method.AUTO_QP):
                 qp = self._qp.solve(A, w, self._lo_a, self._hi_a, self._f_target_a)
-                f, producer = qp.f, Producer.SLACK_QP
-                status = qp.status if cfg.method is Method.SLACK_QP else status
-            else:
+                if qp.converged:
+                    f, producer = qp.f, Producer.SLACK_QP
+                    status = qp.status if cfg.method is Method.SLACK_QP else status
+                else:  # never command an unconverged iterate: bounded fallback
+                    status = f"slack QP failed ({qp.status}): nearest corner"
+            if f is None:
                 f = self._nearest_corner(A, w, fac)
         forces[self._idx] = f
         residual = A @ f + w

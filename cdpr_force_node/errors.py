@@ -3,7 +3,7 @@ care about "bad input" can catch that."""
 
 from __future__ import annotations
 
-__all__ = ["CdprError", "ConfigError", "InputError", "SingularPoseError"]
+__all__ = ["CdprError", "ConfigError", "InputError", "SingularPoseError", "SolverError"]
 
 
 class CdprError(ValueError):
@@ -20,3 +20,7 @@ class InputError(CdprError):
 
 class SingularPoseError(CdprError):
     """The structure matrix A^T lost rank (or a cable has zero length) at this pose."""
+
+
+class SolverError(CdprError):
+    """An iterative solver (OSQP) did not converge; its iterate is not used."""

@@ -28,9 +28,9 @@ def puncture_parameter(
     above = f0 > f_max
     s = 0.0
     if below.any():
-        s = max(s, float(np.max((f_min[below] - f0[below]) / delta[below])))
+        s = max(s, float(((f_min[below] - f0[below]) / delta[below]).max()))
     if above.any():
-        s = max(s, float(np.max((f_max[above] - f0[above]) / delta[above])))
+        s = max(s, float(((f_max[above] - f0[above]) / delta[above]).max()))
     return min(s, 1.0)
 
 
@@ -85,13 +85,13 @@ def puncture_from_factor(
     if fac.rank < AT.shape[0]:
         return None
     f0 = min_norm_forces(AT, w, fac)
-    f_tol = tol * float(np.max(f_max))
-    if np.all(f0 >= f_min - f_tol) and np.all(f0 <= f_max + f_tol):
-        return np.clip(f0, f_min, f_max)
+    f_tol = tol * float(f_max.max())
+    if (f0 >= f_min - f_tol).all() and (f0 <= f_max + f_tol).all():
+        return f0.clip(f_min, f_max)
     f_in = improved_closed_form(AT, w, f_min, f_max, fac, tol)
     if f_in is None and AT.shape[1] - AT.shape[0] == 1:
         f_in = feasible_segment_r1(AT, f0, f_min, f_max, fac, tol)
     if f_in is None:
         return None
     s = puncture_parameter(f0, f_in, f_min, f_max)
-    return np.clip(f0 + s * (f_in - f0), f_min, f_max)
+    return (f0 + s * (f_in - f0)).clip(f_min, f_max)

@@ -30,6 +30,7 @@ class SlackQPResult(NamedTuple):
     s: FloatArray  # slack wrench [N, N m]
     status: str
     iterations: int
+    converged: bool
 
 
 class SlackQP:
@@ -41,7 +42,8 @@ class SlackQP:
     D1 : (n,) ndarray     diagonal weight of the slack (wrench error) [1/N^2].
     D2 : (m,) ndarray     diagonal weight of the deviation from the target forces [1/N^2].
     eps : float           OSQP absolute and relative tolerance.
-    max_iter : int        OSQP iteration cap (bounds the worst-case time per cycle).
+    max_iter : int        OSQP iteration cap (bounds the worst-case time per cycle; weight
+                          ratios D1/D2 ~ 1e6 near the WFW boundary need ~1e4 iterations).
     """
 
     def __init__(
@@ -51,7 +53,7 @@ class SlackQP:
         D1: FloatArray,
         D2: FloatArray,
         eps: float = 1e-7,
-        max_iter: int = 4000,
+        max_iter: int = 20000,
     ) -> None:
         self.n, self.m = n, m
         self.D2 = np.asarray(D2, dtype=float)
@@ -77,7 +79,7 @@ class SlackQP:
             verbose=False,
             eps_abs=eps,
             eps_rel=eps,
-            polishing=False,
+            polishing=True,
             warm_starting=True,
             max_iter=max_iter,
         )
@@ -106,6 +108,7 @@ class SlackQP:
                 -(AT @ f_target + w),
                 str(res.info.status),
                 int(res.info.iter),
+                False,
             )
         f = np.clip(res.x[: self.m], f_min, f_max)
-        return SlackQPResult(f, res.x[self.m :], str(res.info.status), int(res.info.iter))
+        return SlackQPResult(f, res.x[self.m :], str(res.info.status), int(res.info.iter), True)

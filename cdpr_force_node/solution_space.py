@@ -7,6 +7,7 @@ f0, the closed forms and the nearest-corner distances.
 
 from __future__ import annotations
 
+import math
 from typing import NamedTuple
 
 import numpy as np
@@ -44,13 +45,15 @@ def gram_factor(AT: FloatArray, rank_tol: float = 1e-6) -> GramFactor:
         cond(A^T) > 1e6 is singular for any practical purpose.
     """
     lam, Q = np.linalg.eigh(AT @ AT.T)
-    lam_max = lam[-1]
+    lam_min, lam_max = float(lam[0]), float(lam[-1])
     # lambda = sigma^2, so the rank test on lambda uses rank_tol^2.
-    keep = lam > (rank_tol * rank_tol) * lam_max if lam_max > 0 else lam > np.inf
+    floor = (rank_tol * rank_tol) * lam_max
+    cond = math.sqrt(lam_max / lam_min) if lam_min > 0 else math.inf
+    if lam_min > floor:  # full row rank: the common case, one product
+        return GramFactor((Q / lam) @ Q.T, lam.size, cond)
+    keep = lam > floor if lam_max > 0 else lam > math.inf
     Qk = Q[:, keep] / np.sqrt(lam[keep])
-    rank = int(keep.sum())
-    cond = float(np.sqrt(lam_max / lam[0])) if lam[0] > 0 else float("inf")
-    return GramFactor(Qk @ Qk.T, rank, cond)
+    return GramFactor(Qk @ Qk.T, int(keep.sum()), cond)
 
 
 def pinv_rows(AT: FloatArray, fac: GramFactor) -> FloatArray:

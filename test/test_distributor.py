@@ -129,11 +129,6 @@ def test_slack_qp_methods_equal_bvls(pr, method):
         assert method is Method.AUTO_QP and res.producer is Producer.PUNCTURE
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: in AUTO_QP a failed QP (max_iter) is reported as 'outside WFW' with the box "
-    "centre as forces; the QP status is dropped and nothing falls back to the nearest corner",
-)
 def test_auto_qp_reports_a_failed_qp():
     AT = np.array([[0.941, 0.074, 0.599, 0.454], [-0.338, -0.997, -0.8, 0.891]])
     w = np.array([-137.3, -4.6])

@@ -77,11 +77,6 @@ def test_slack_qp_inside_wfw_with_d1_much_larger_than_d2_nearly_meets_the_wrench
     assert np.linalg.norm(pr.AT @ f + pr.w) <= bound * (1 + 1e-3) + 1e-3
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="bug: when OSQP stops at max_iter (4000) - common with D1/D2 = 1e6 near the WFW "
-    "boundary - SlackQP.solve returns clip(f_target) and slack_qp hands that back silently",
-)
 def test_slack_qp_with_large_weight_ratio_still_returns_the_optimum():
     AT = np.array([[0.941, 0.074, 0.599, 0.454], [-0.338, -0.997, -0.8, 0.891]])
     w = np.array([-137.3, -4.6])
