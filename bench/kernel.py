@@ -32,8 +32,15 @@ def random_robot(m: int, n: int, rng: np.random.Generator):
     b = rng.uniform(-1.0, 1.0, (m, d))
     b = b / np.linalg.norm(b, axis=1, keepdims=True) * 2.0
     p = np.zeros((m, d)) if n == 2 else rng.uniform(-0.15, 0.15, (m, d))
-    data = dict(name=f"random_m{m}_n{n}", dof=n, base_anchors=b.tolist(),
-                platform_anchors=p.tolist(), f_min=10.0, f_max=500.0, mass=5.0)
+    data = dict(
+        name=f"random_m{m}_n{n}",
+        dof=n,
+        base_anchors=b.tolist(),
+        platform_anchors=p.tolist(),
+        f_min=10.0,
+        f_max=500.0,
+        mass=5.0,
+    )
     if n == 3:
         data["inertia"] = 0.1
     if n == 6:
@@ -76,8 +83,12 @@ def time_calls(fn, data) -> np.ndarray:
 def bench_robot(robot, calls: int, broken: bool, rng) -> dict[str, np.ndarray]:
     data = list(inputs(robot, calls, rng))
     res = {}
-    for name, method in (("feasible", Method.AUTO), ("NCM", Method.NEAREST_CORNER),
-                         ("switching", Method.AUTO), ("QP", Method.SLACK_QP)):
+    for name, method in (
+        ("feasible", Method.AUTO),
+        ("NCM", Method.NEAREST_CORNER),
+        ("switching", Method.AUTO),
+        ("QP", Method.SLACK_QP),
+    ):
         d = ForceDistributor(robot.n, robot.f_min, robot.f_max, DistributorConfig(method=method))
         if broken:
             d.remove_cable(0)
@@ -98,16 +109,22 @@ def main() -> None:
     args = ap.parse_args()
     calls = 1000 if args.quick else args.calls
     rng = np.random.default_rng(1)
-    robots = [load_robot(ROOT / "config/robots" / f) for f in
-              ("paper_planar_3.yaml", "paper_planar_4.yaml", "ipanema1.yaml")]
+    robots = [
+        load_robot(ROOT / "config/robots" / f)
+        for f in ("paper_planar_3.yaml", "paper_planar_4.yaml", "ipanema1.yaml")
+    ]
     ms = [(3, 2), (4, 2), (6, 3), (8, 6), (10, 6), (12, 6)]
     if args.quick:
         ms = [(4, 2), (8, 6)]
     robots += [random_robot(m, n, rng) for m, n in ms]
-    print(f"{calls} calls per case; times in microseconds (median / p99); "
-          f"ratio = QP median / method median")
-    head = (f"| robot | m | n | broken | feasible share | puncture | nearest corner | "
-            f"switching | slack QP (OSQP) | QP/switching |")
+    print(
+        f"{calls} calls per case; times in microseconds (median / p99); "
+        f"ratio = QP median / method median"
+    )
+    head = (
+        "| robot | m | n | broken | feasible share | puncture | nearest corner | "
+        "switching | slack QP (OSQP) | QP/switching |"
+    )
     print(head)
     print("|" + "---|" * 10)
     for robot in robots:
@@ -117,9 +134,12 @@ def main() -> None:
             r = bench_robot(robot, calls, broken, rng)
             cell = lambda a: f"{np.median(a):.1f} / {np.percentile(a, 99):.1f}"  # noqa: E731
             ratio = np.median(r["QP"]) / np.median(r["switching"])
-            print(f"| {robot.name} | {robot.m - broken} | {robot.n} | {'yes' if broken else 'no'} "
-                  f"| {r['feasible_share'][0]:.2f} | {cell(r['feasible'])} | {cell(r['NCM'])} | "
-                  f"{cell(r['switching'])} | {cell(r['QP'])} | {ratio:.1f}x |", flush=True)
+            print(
+                f"| {robot.name} | {robot.m - broken} | {robot.n} | {'yes' if broken else 'no'} "
+                f"| {r['feasible_share'][0]:.2f} | {cell(r['feasible'])} | {cell(r['NCM'])} | "
+                f"{cell(r['switching'])} | {cell(r['QP'])} | {ratio:.1f}x |",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

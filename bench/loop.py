@@ -1,0 +1,137 @@
+"""Loop benchmark: the whole system over DDS (sim_node, force_node, recorder as processes).
+
+For each candidate loop of the force node, runs the r = 2 rescue for --seconds of motion
+and prints, from the recorded bag: achieved rate, period p50/p99/max, late cycles
+(> 1.5 periods), compute time per cycle, state-to-setpoint latency p50/p99 (the recorder's
+receive time of a setpoint minus that of the state it was computed from, both measured in
+the recorder process), and messages lost (gaps in the step/cycle counters).
+
+Candidates: thread+events (dedicated loop thread with absolute deadlines, EventsExecutor
+for subscriptions), timer+events (rclpy timer on the EventsExecutor), timer+single
+(SingleThreadedExecutor). Goal on 2 cores: >= 1995 Hz, p99 <= 600 us, late <= 0.2 %,
+latency p99 <= 400 us.
+
+Run: .venv/bin/python bench/loop.py [--seconds 30] [--candidates thread+events ...]
+"""
+
+from __future__ import annotations
+
+import argparse
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+from rclpy.serialization import deserialize_message
+
+from cdpr_msgs.msg import PlatformState, WinchSetpoint
+from cdpr_tools import topics
+from cdpr_tools.bag import BagReader
+from cdpr_tools.procs import ROOT, NodeProcess, free_domain_id
+
+PARAMS = ROOT / "config/params/paper_r2_rescue.yaml"
+CANDIDATES = {
+    "thread+events": ("thread", "events"),
+    "timer+events": ("timer", "events"),
+    "timer+single": ("timer", "single"),
+}
+
+
+def run_candidate(name: str, seconds: float, out: Path) -> dict[str, float]:
+    loop_mode, executor = CANDIDATES[name]
+    domain = free_domain_id()
+    bag = out / f"loop_{name}.mcap"
+    base = ["--ros-args", "--params-file", str(PARAMS)]
+    rec = NodeProcess("recorder", ["-o", str(bag), *base], domain, out / name)
+    time.sleep(1.0)
+    force = NodeProcess(
+        "force_node",
+        [*base, "-p", f"loop_mode:={loop_mode}", "-p", f"executor:={executor}"],
+        domain,
+        out / name,
+    )
+    time.sleep(1.0)
+    sim = NodeProcess("sim_node", [*base, "-p", f"max_duration:={seconds}"], domain, out / name)
+    try:
+        sim.wait(seconds + 60.0)
+    finally:
+        for p in (sim, force, rec):
+            p.stop()
+    return analyse(bag)
+
+
+def analyse(bag: Path) -> dict[str, float]:
+    reader = BagReader(bag)
+    state_rx: dict[int, int] = {}
+    stamps, cycles, compute, lat, steps, state_of = [], [], [], [], [], []
+    for m in reader.messages([topics.STATE.name, topics.SETPOINT.name]):
+        if m.topic == topics.STATE.name:
+            s = deserialize_message(m.data, PlatformState)
+            state_rx[s.header.stamp.sec * 10**9 + s.header.stamp.nanosec] = m.log_time_ns
+            steps.append(s.step)
+        else:
+            sp = deserialize_message(m.data, WinchSetpoint)
+            st = sp.state_stamp.sec * 10**9 + sp.state_stamp.nanosec
+            if st not in state_rx:
+                continue  # computed before the first recorded state
+            stamps.append(sp.header.stamp.sec * 10**9 + sp.header.stamp.nanosec)
+            cycles.append(sp.cycle)
+            compute.append(sp.compute_time)
+            lat.append(m.log_time_ns - state_rx[st])
+            state_of.append(st)
+    reader.close()
+    stamps_a = np.array(stamps, dtype=np.int64)
+    period = np.diff(stamps_a) * 1e-3  # us
+    # A 2 kHz controller on a 1 kHz state uses each state twice; the first use measures the
+    # transport + compute latency, the second adds half a state period by design.
+    lat_first = []
+    seen: set[int] = set()
+    for st, latency in zip(state_of, lat, strict=True):
+        if st not in seen:
+            seen.add(st)
+            lat_first.append(latency)
+    lat_a = np.array(lat_first) * 1e-3
+    span = (stamps_a[-1] - stamps_a[0]) * 1e-9
+    return {
+        "rate_hz": (len(stamps_a) - 1) / span,
+        "p50_us": float(np.percentile(period, 50)),
+        "p99_us": float(np.percentile(period, 99)),
+        "max_us": float(period.max()),
+        "late_pct": float(100.0 * np.mean(period > 750.0)),
+        "compute_us": float(np.median(compute) * 1e6),
+        "lat_p50_us": float(np.percentile(lat_a, 50)),
+        "lat_p99_us": float(np.percentile(lat_a, 99)),
+        "lost_setpoints": int(np.sum(np.diff(cycles) - 1)),
+        "lost_states": int(np.sum(np.diff(steps) - 1)),
+        "setpoints": len(cycles),
+    }
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
+    ap.add_argument("--seconds", type=float, default=30.0, help="motion time per candidate [s]")
+    ap.add_argument("--candidates", nargs="*", default=list(CANDIDATES), choices=list(CANDIDATES))
+    args = ap.parse_args()
+    print(
+        f"{args.seconds:g} s per candidate; periods from setpoint stamps, latency from the "
+        "recorder's receive times"
+    )
+    print(
+        "| loop | rate Hz | period p50/p99/max us | late % | compute us | latency p50/p99 us "
+        "| lost setpoints/states |"
+    )
+    print("|---|---|---|---|---|---|---|")
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in args.candidates:
+            r = run_candidate(name, args.seconds, Path(tmp))
+            print(
+                f"| {name} | {r['rate_hz']:.1f} | {r['p50_us']:.0f} / {r['p99_us']:.0f} / "
+                f"{r['max_us']:.0f} | {r['late_pct']:.2f} | {r['compute_us']:.1f} | "
+                f"{r['lat_p50_us']:.0f} / {r['lat_p99_us']:.0f} | {r['lost_setpoints']} / "
+                f"{r['lost_states']} |",
+                flush=True,
+            )
+
+
+if __name__ == "__main__":
+    main()
