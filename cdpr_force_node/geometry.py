@@ -18,6 +18,7 @@ from .robot import RobotModel
 __all__ = [
     "cable_vectors",
     "kardan_matrix",
+    "kardan_rate",
     "rotation_planar",
     "rotation_rpy",
     "structure_matrix",
@@ -60,6 +61,23 @@ def kardan_matrix(phi: FloatArray) -> FloatArray:
     cp, sp = np.cos(phi[1]), np.sin(phi[1])
     cy, sy = np.cos(phi[2]), np.sin(phi[2])
     return np.array([[cy * cp, -sy, 0.0], [sy * cp, cy, 0.0], [-sp, 0.0, 1.0]])
+
+
+def kardan_rate(phi: FloatArray, phi_dot: FloatArray) -> FloatArray:
+    """K_dot(phi, phi_dot) @ phi_dot, the velocity-product term of omega_dot (eq. 4).
+
+    omega_dot = K(phi) phi_ddot + K_dot phi_dot for roll-pitch-yaw angles [rad/s^2].
+    """
+    cp, sp = np.cos(phi[1]), np.sin(phi[1])
+    cy, sy = np.cos(phi[2]), np.sin(phi[2])
+    dr, dp, dy = phi_dot
+    return np.array(
+        [
+            (-sy * dy * cp - cy * sp * dp) * dr - cy * dy * dp,
+            (cy * dy * cp - sy * sp * dp) * dr - sy * dy * dp,
+            -cp * dp * dr,
+        ]
+    )
 
 
 def cable_vectors(robot: RobotModel, x: FloatArray) -> tuple[FloatArray, FloatArray]:

@@ -16,7 +16,7 @@ from dataclasses import dataclass
 import numpy as np
 from numpy.typing import NDArray
 
-from .geometry import kardan_matrix, rotation_rpy
+from .geometry import kardan_matrix, kardan_rate, rotation_rpy
 from .robot import RobotModel
 
 __all__ = [
@@ -85,22 +85,8 @@ def gyroscopic_wrench(
     inertia = R @ robot.inertia @ R.T
     K = kardan_matrix(phi)
     omega = K @ phi_dot
-    K_dot_phi_dot = _kardan_dot(phi, phi_dot) @ phi_dot if dt_K is None else dt_K
+    K_dot_phi_dot = kardan_rate(phi, phi_dot) if dt_K is None else dt_K
     return inertia @ K_dot_phi_dot + np.cross(omega, inertia @ omega)
-
-
-def _kardan_dot(phi: FloatArray, phi_dot: FloatArray) -> FloatArray:
-    """Time derivative of kardan_matrix(phi) along phi_dot."""
-    cp, sp = np.cos(phi[1]), np.sin(phi[1])
-    cy, sy = np.cos(phi[2]), np.sin(phi[2])
-    dp, dy = phi_dot[1], phi_dot[2]
-    return np.array(
-        [
-            [-sy * dy * cp - cy * sp * dp, -cy * dy, 0.0],
-            [cy * dy * cp - sy * sp * dp, -sy * dy, 0.0],
-            [-cp * dp, 0.0, 0.0],
-        ]
-    )
 
 
 def desired_wrench(

@@ -42,7 +42,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from cdpr_force_node.errors import InputError, SingularPoseError
-from cdpr_force_node.geometry import kardan_matrix, rotation_rpy, structure_matrix
+from cdpr_force_node.geometry import kardan_matrix, kardan_rate, rotation_rpy, structure_matrix
 from cdpr_force_node.robot import RobotModel
 from cdpr_force_node.wrench import gravity_wrench, gyroscopic_wrench
 
@@ -222,7 +222,7 @@ def angular_kinematics(robot: RobotModel, state: SimState) -> tuple[FloatArray, 
         return np.array([0.0, 0.0, state.x_dot[2]]), np.array([0.0, 0.0, state.x_ddot[2]])
     phi, phi_dot = state.x[3:], state.x_dot[3:]
     K = kardan_matrix(phi)
-    return K @ phi_dot, K @ state.x_ddot[3:] + _kardan_rate(phi, phi_dot)
+    return K @ phi_dot, K @ state.x_ddot[3:] + kardan_rate(phi, phi_dot)
 
 
 def quaternion_from_rpy(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
@@ -239,20 +239,6 @@ def quaternion_from_rpy(roll: float, pitch: float, yaw: float) -> tuple[float, f
         float(cr * sp * cy + sr * cp * sy),
         float(cr * cp * sy - sr * sp * cy),
         float(cr * cp * cy + sr * sp * sy),
-    )
-
-
-def _kardan_rate(phi: FloatArray, phi_dot: FloatArray) -> FloatArray:
-    """K_dot(phi, phi_dot) @ phi_dot for roll-pitch-yaw angles (derivative of kardan_matrix)."""
-    cp, sp = np.cos(phi[1]), np.sin(phi[1])
-    cy, sy = np.cos(phi[2]), np.sin(phi[2])
-    dr, dp, dy = phi_dot
-    return np.array(
-        [
-            (-sy * dy * cp - cy * sp * dp) * dr - cy * dy * dp,
-            (cy * dy * cp - sy * sp * dp) * dr - sy * dy * dp,
-            -cp * dp * dr,
-        ]
     )
 
 
