@@ -6,8 +6,10 @@ and durability; keep_last history with the recorded depth, at least 10, and at l
 volatile topics so a 2 kHz stream survives a subscriber stalled for 2.5 s; without a recorded
 profile: reliable, volatile, keep_last 10).
 
-Timing: message *i* is published at ``t0 + (log_time_i - log_time_first) / rate`` on the
-monotonic clock. A dedicated thread sleeps until ~0.3 ms before each deadline and spin-waits
+Timing: message *i* is published at ``t0 + (log_time_i - t_start) / rate`` on the monotonic
+clock, ``t_start`` being the bag's first log time plus ``--start-offset`` (so leading silence of
+the selected topics is kept, as ``ros2 bag play`` does; with ``--loop`` each pass lasts the bag's
+duration). A dedicated thread sleeps until ~0.3 ms before each deadline and spin-waits
 the rest, so intervals match the recording to well under a millisecond; another thread reads
 the bag ahead (bounded queue) so chunk decompression never stalls the pacing thread.
 
@@ -56,7 +58,7 @@ from rclpy.task import Future
 from std_msgs.msg import Bool
 
 from cdpr_tools.bag import BagError, BagReader, normalize_type_name
-from cdpr_tools.topics import PARAMETER_EVENTS
+from cdpr_tools.topics import PARAMETER_EVENTS, TOPICS
 
 try:
     from std_srvs.srv import SetBool
@@ -69,6 +71,7 @@ NODE_NAME = "cdpr_replay"
 SPIN_WAIT_NS = 300_000  # sleep until this long before a deadline, then spin
 VOLATILE_MIN_DEPTH = 5000
 PREFETCH_MESSAGES = 20_000
+SPECS = {spec.name: spec for spec in TOPICS}
 _LOOP = object()  # marker between two passes of --loop
 _END = object()
 
@@ -110,8 +113,12 @@ class ReplayStats:
         return s[min(len(s) - 1, int(q / 100.0 * len(s)))] / 1000.0
 
 
-def publisher_qos(recorded: Sequence[QoSProfile]) -> QoSProfile:
-    """The QoS to replay a topic with, from its recorded offered profiles (see module doc)."""
+def publisher_qos(recorded: Sequence[QoSProfile], fallback_depth: int = 10) -> QoSProfile:
+    """The QoS to replay a topic with, from its recorded offered profiles (see module doc).
+
+    ``fallback_depth`` is used when no profile has a keep_last depth (profiles taken from the
+    graph report history "unknown", depth 0) -- e.g. the topics.py depth of the topic.
+    """
     if not recorded:
         return QoSProfile(
             history=HistoryPolicy.KEEP_LAST,
@@ -128,7 +135,8 @@ def publisher_qos(recorded: Sequence[QoSProfile]) -> QoSProfile:
     durability = q.durability
     latched = all(p.durability == DurabilityPolicy.TRANSIENT_LOCAL for p in recorded)
     durability = DurabilityPolicy.TRANSIENT_LOCAL if latched else DurabilityPolicy.VOLATILE
-    depth = max([p.depth for p in recorded if p.history == HistoryPolicy.KEEP_LAST] + [10])
+    depths = [p.depth for p in recorded if p.history == HistoryPolicy.KEEP_LAST and p.depth > 0]
+    depth = max(depths) if depths else max(1, fallback_depth)
     if durability == DurabilityPolicy.VOLATILE:
         depth = max(depth, VOLATILE_MIN_DEPTH)
     return QoSProfile(
@@ -183,7 +191,9 @@ class Replay(Node):
                 self.get_logger().warning(f"{name}: type {info.type_name} not installed ({err})")
                 continue
             out_name = opts.remap.get(name, name)
-            pub = self.create_publisher(msg_type, out_name, publisher_qos(info.qos))
+            spec = SPECS.get(name)
+            qos = publisher_qos(info.qos, spec.qos.depth if spec else 10)
+            pub = self.create_publisher(msg_type, out_name, qos)
             self._index[name] = len(self._pub_list)
             self._pub_list.append(pub)
             self._names.append(out_name)
@@ -350,23 +360,20 @@ class Replay(Node):
         resumed = self._resumed
         clock = time.perf_counter_ns
         base_bag = self.bag.start_time_ns + int(self.opts.start_offset * 1e9)
+        pass_ns = int((self.bag.end_time_ns - base_bag) / rate)  # wall time of one pass
         wall0 = clock()
         base_wall = wall0
-        first = True
         gc_enabled = gc.isenabled()
         gc.disable()  # no collection pauses while playing (the loop makes no cycles)
         try:
             for item in source:
                 if stop.is_set() or item is _END:
                     break
-                if item is _LOOP:
+                if item is _LOOP:  # the next pass starts where this one's timeline ends
                     self.stats.loops += 1
-                    first = True
+                    base_wall = max(clock(), base_wall + pass_ns)
                     continue
                 idx, data, t_bag = item
-                if first:  # first message of a pass plays now; the rest keep their spacing
-                    base_wall = clock() - int((t_bag - base_bag) / rate)
-                    first = False
                 deadline = base_wall + int((t_bag - base_bag) / rate)
                 while True:
                     if not resumed.is_set():

@@ -250,11 +250,13 @@ def test_recorder_sigterm_closes_valid_file(ros_domain: int, tmp_path: Path) -> 
     with ros_context(ros_domain) as ctx:
         node = Node("talker", context=ctx)
         pub = node.create_publisher(UInt16, topics.REQUEST_BREAK.name, topics.REQUEST_BREAK.qos)
-        rec = start_recorder(out, tmp_path, "--param-nodes")
+        untyped = node.create_publisher(String, "/extra/untyped", 10)  # type from the graph
+        rec = start_recorder(out, tmp_path, "--param-nodes", "--topics", "/extra/untyped")
         try:
-            wait_matched([pub])
+            wait_matched([pub, untyped])
             for k in range(10):
                 pub.publish(UInt16(data=k))
+                untyped.publish(String(data=str(k)))
             time.sleep(0.3)
             assert rec.interrupt(signal.SIGTERM) == 0, rec.output()
         finally:
@@ -262,6 +264,8 @@ def test_recorder_sigterm_closes_valid_file(ros_domain: int, tmp_path: Path) -> 
             node.destroy_node()
     with BagReader(out) as bag:
         assert bag.message_counts[topics.REQUEST_BREAK.name] == 10
+        assert bag.message_counts["/extra/untyped"] == 10
+        assert bag.topics["/extra/untyped"].type_name == "std_msgs/msg/String"
 
 
 def test_recorder_bad_output_exits_2(ros_domain: int, tmp_path: Path) -> None:
