@@ -24,7 +24,6 @@ not: ``break_time`` and ``max_duration`` are measured in motion time (from the r
 from __future__ import annotations
 
 import array
-import math
 import signal
 import threading
 import time
@@ -38,9 +37,6 @@ import numpy as np
 import rclpy
 from numpy.typing import NDArray
 from rcl_interfaces.msg import (
-    FloatingPointRange,
-    IntegerRange,
-    ParameterDescriptor,
     SetParametersResult,
 )
 from rclpy.exceptions import InvalidParameterValueException
@@ -53,6 +49,7 @@ from std_msgs.msg import UInt16
 from cdpr_force_node.errors import CdprError, ConfigError
 from cdpr_force_node.robot import RobotModel, load_robot
 from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
+from cdpr_tools.ros_params import ParamSpec, check_value
 from cdpr_tools.topics import CABLE_BREAK, REQUEST_BREAK, SETPOINT, STATE
 
 from .dynamics import (
@@ -116,115 +113,126 @@ def _default_robot_file() -> str:
 # ------------------------------------------------------------------------- parameters
 
 
-@dataclass(frozen=True)
-class ParamSpec:
-    """One parameter: ``default`` is a value, or a Parameter.Type for "unset" (robot default)."""
-
-    name: str
-    default: Any
-    description: str
-    read_only: bool = False
-    range: tuple[float, float] | None = None
-
-    def descriptor(self) -> ParameterDescriptor:
-        """ParameterDescriptor with description, read_only and the range of the spec."""
-        d = ParameterDescriptor(description=self.description, read_only=self.read_only)
-        if self.range is None:
-            return d
-        lo, hi = self.range
-        if isinstance(self.default, int) and not isinstance(self.default, bool):
-            d.integer_range = [IntegerRange(from_value=int(lo), to_value=int(hi), step=1)]
-        else:
-            d.floating_point_range = [FloatingPointRange(from_value=lo, to_value=hi, step=0.0)]
-        return d
-
-
 PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec(
         "robot_file",
+        "string",
         _default_robot_file(),
         "Robot YAML [path]: absolute, relative to cwd/share/repo, or a name in config/robots",
+        unit="",
         read_only=True,
     ),
     ParamSpec(
         "initial_pose",
-        Parameter.Type.DOUBLE_ARRAY,
+        "double_array",
+        None,
         "Initial pose x0 [m, rad]: [x, y] | [x, y, theta] | [x, y, z, roll, pitch, yaw]; "
         "unset or [] = centre of the robot's workspace box, zero orientation",
+        unit="",
         read_only=True,
     ),
     ParamSpec(
         "initial_velocity",
-        Parameter.Type.DOUBLE_ARRAY,
+        "double_array",
+        None,
         "Initial pose rate [m/s, rad/s] (RPY rates for dof 6); unset or [] = at rest",
+        unit="",
         read_only=True,
     ),
     ParamSpec(
         "step_size",
+        "double",
         0.001,
         "Integration step dt [s] (paper section 4.1: 1 ms)",
+        unit="",
+        low=1e-5,
+        high=0.01,
         read_only=True,
-        range=(1e-5, 0.01),
     ),
     ParamSpec(
         "realtime_factor",
+        "double",
         1.0,
         "Simulated seconds per wall-clock second [-]; 1.0 = real time",
-        range=(0.01, 100.0),
+        unit="",
+        low=0.01,
+        high=100.0,
     ),
     ParamSpec(
         "break_time",
+        "double",
         -1.0,
         "Scheduled break of cable break_cable at this motion time [s] (from the release of "
         "the hold); fires once; negative = never",
-        range=(-1.0e9, 1.0e9),
+        unit="",
+        low=-1.0e9,
+        high=1.0e9,
     ),
     ParamSpec(
         "break_cable",
+        "int",
         1,
         "Zero-based index of the cable of the scheduled break [-]",
-        range=(0, 65535),
+        unit="",
+        low=0,
+        high=65535,
     ),
     ParamSpec(
         "publish_every",
+        "int",
         1,
         "Publish the platform state every this many steps [-]",
-        range=(1, 10000),
+        unit="",
+        low=1,
+        high=10000,
     ),
     ParamSpec(
         "max_duration",
+        "double",
         0.0,
         "Stop the node after this much simulated motion time (after the hold) [s]; 0 = run forever",
-        range=(0.0, 1.0e9),
+        unit="",
+        low=0.0,
+        high=1.0e9,
     ),
     ParamSpec(
         "hold_timeout",
+        "double",
         0.0,
         "With max_duration set: give up (exit code 3) if still holding after this many "
         "steps' worth of time [s]; 0 = wait forever",
+        unit="",
+        low=0.0,
+        high=1.0e9,
         read_only=True,
-        range=(0.0, 1.0e9),
     ),
     ParamSpec(
         "hold_until_first_setpoint",
+        "bool",
         True,
         "Hold the platform fixed until the first valid setpoint that is not a safe hold "
         "(true) or hang it in f_min "
         "of the intact cables (false) [-]",
+        unit="",
         read_only=True,
     ),
     ParamSpec(
         "wait_for_subscribers",
+        "int",
         0,
         "Keep holding until this many subscribers (controller, recorder, ...) are matched on "
         "the platform state topic, so none of them misses the start of the motion [-]",
+        unit="",
+        low=0,
+        high=100,
         read_only=True,
-        range=(0, 100),
     ),
     ParamSpec(
         "frame_id",
+        "string",
         "base",
         "header.frame_id of published messages, the base frame B [-]",
+        unit="",
         read_only=True,
     ),
 )
@@ -297,14 +305,8 @@ def check_params(values: Mapping[str, Any], robot: RobotModel | None) -> str | N
         spec = _SPECS.get(name)
         if spec is None:
             return f"unknown parameter '{name}'"
-        if (
-            spec.range is not None
-            and isinstance(value, float | int)
-            and not isinstance(value, bool)
-        ):
-            lo, hi = spec.range
-            if not math.isfinite(value) or not lo <= value <= hi:
-                return f"{name} = {value} must be finite and within [{lo}, {hi}]"
+        if reason := check_value(spec, value):
+            return reason
     if robot is None:
         return None
     for name, pose in (("initial_pose", True), ("initial_velocity", False)):
@@ -335,7 +337,7 @@ class SimNode(Node):
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._post_set)
         for spec in PARAMS:
-            self.declare_parameter(spec.name, spec.default, spec.descriptor())
+            self.declare_parameter(spec.name, spec.declared_default(), spec.descriptor())
         robot = self._robot
         if robot is None:  # pragma: no cover - robot_file is declared first
             raise ConfigError("robot_file was not loaded")

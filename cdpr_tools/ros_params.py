@@ -46,8 +46,16 @@ class ParamSpec:
     read_only: bool = False
     check: Callable[[Any], str | None] | None = None
 
+    def declared_default(self) -> Any:
+        """The value to declare: the default, or the parameter type when it starts unset."""
+        if self.default is not None:
+            return self.default
+        from rclpy.parameter import Parameter
+
+        return Parameter.Type(_TYPES[self.type])
+
     def descriptor(self) -> ParameterDescriptor:
-        desc = f"{self.description} [{self.unit}]"
+        desc = f"{self.description} [{self.unit}]" if self.unit else self.description
         if self.choices:
             desc += f" one of {list(self.choices)}"
         if self.low_open and self.low is not None:
@@ -72,7 +80,7 @@ def declare_params(
     """Declare every spec on the node; return name -> value (after --params-file overrides)."""
     values = {}
     for s in specs:
-        default = (overrides or {}).get(s.name, s.default)
+        default = (overrides or {}).get(s.name, s.declared_default())
         p = node.declare_parameter(s.name, default, s.descriptor())
         values[s.name] = p.value
     return values
@@ -89,11 +97,13 @@ def check_value(spec: ParamSpec, value: Any) -> str | None:
         if spec.high is not None and value > spec.high:
             return f"{spec.name} must be <= {spec.high} {spec.unit}, got {value}"
     elif spec.type == "int":
+        if not isinstance(value, int) or isinstance(value, bool):
+            return f"{spec.name} must be an integer, got {value!r}"
         if spec.low is not None and value < spec.low:
             return f"{spec.name} must be >= {int(spec.low)}, got {value}"
         if spec.high is not None and value > spec.high:
             return f"{spec.name} must be <= {int(spec.high)}, got {value}"
-    elif spec.type == "double_array":
+    elif spec.type == "double_array" and value is not None:
         if any(not math.isfinite(v) for v in value):
             return f"{spec.name} contains NaN or Inf: {list(value)}"
     elif spec.type == "string" and spec.choices and value not in spec.choices:

@@ -177,7 +177,7 @@ def test_spec_table_covers_params_and_documents_units() -> None:
         assert "[" in spec.description, f"{spec.name}: unit missing"
         d = spec.descriptor()
         assert d.read_only == spec.read_only
-        if spec.range is not None:
+        if spec.low is not None and spec.high is not None:
             assert d.floating_point_range or d.integer_range
     assert {s.name for s in PARAMS if s.read_only} >= {"robot_file", "step_size", "initial_pose"}
 
@@ -192,7 +192,7 @@ def test_check_params_reasons() -> None:
     assert "NaN" in check_params({"initial_velocity": [0.0, math.nan]}, robot)
     assert "not a valid pose" in check_params({"initial_pose": [0.0, 0.0]}, robot)
     assert "finite" in check_params({"realtime_factor": math.nan}, None)
-    assert "within" in check_params({"step_size": 0.5}, None)
+    assert "<= 0.01" in check_params({"step_size": 0.5}, None)
 
 
 # ------------------------------------------------------------------ the running node
