@@ -75,8 +75,8 @@ def puncture_from_factor(
     """Puncture method on a precomputed Gram factor.
 
     1. f0 = -A^{+T} w (eq. 5); if it is in the box, return it.
-    2. Otherwise take the improved closed form f_in as inner point; for r = 1, where it can
-       miss, fall back to the exact feasible segment (None: infeasible).
+    2. Otherwise take the improved closed form f_in as inner point (for r = 1 the exact
+       feasible segment, where the closed form can miss; None: infeasible).
     3. Return f0 + s* (f_in - f0): the point where the segment from f0 enters the box,
        i.e. the feasible point of that segment with the lowest forces.
 
@@ -88,9 +88,16 @@ def puncture_from_factor(
     f_tol = tol * float(f_max.max())
     if (f0 >= f_min - f_tol).all() and (f0 <= f_max + f_tol).all():
         return f0.clip(f_min, f_max)
-    f_in = improved_closed_form(AT, w, f_min, f_max, fac, tol)
-    if f_in is None and AT.shape[1] - AT.shape[0] == 1:
-        f_in = feasible_segment_r1(AT, f0, f_min, f_max, fac, tol)
+    r = AT.shape[1] - AT.shape[0]
+    if r == 0:  # S is the single point f0, and it is outside the box
+        return None
+    # r = 1: the exact segment is cheaper than the closed form and never misses; any inner
+    # point on the line gives the same entry point.
+    f_in = (
+        feasible_segment_r1(AT, f0, f_min, f_max, fac, tol)
+        if r == 1
+        else improved_closed_form(AT, w, f_min, f_max, fac, tol)
+    )
     if f_in is None:
         return None
     s = puncture_parameter(f0, f_in, f_min, f_max)
