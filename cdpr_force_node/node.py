@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import array
 import math
+import os
+import sys
 import threading
 import time
 from typing import Any
@@ -131,6 +133,9 @@ class ForceNode(Node):
 
     def start(self) -> None:
         if self._thread is not None:
+            # The loop thread must get the GIL back quickly after each sleep: the default
+            # 5 ms switch interval would make a 500 us period wait for the executor thread.
+            sys.setswitchinterval(1e-4)
             self._thread.start()
 
     def stop(self) -> None:
@@ -233,6 +238,12 @@ class ForceNode(Node):
     # ---- the real-time path -----------------------------------------------------------
     def _loop(self) -> None:
         """Dedicated loop thread with absolute deadlines (no drift, no catch-up bursts)."""
+        prio = int(self.get_parameter("fifo_priority").value)
+        if prio > 0:
+            try:  # pid 0 from this thread: only the loop thread becomes real-time
+                os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
+            except (OSError, AttributeError) as err:
+                self.get_logger().warn(f"SCHED_FIFO {prio} not allowed ({err}); normal priority")
         period = 1.0 / self.rt_params.control_rate
         deadline = time.monotonic()
         while self._running and rclpy.ok(context=self.context):

@@ -68,6 +68,9 @@ def _spec():  # built lazily so the maths package does not import rclpy at impor
           low=1.0, high=10000.0),
         S("loop_mode", "string", "thread", "'thread': dedicated loop with absolute deadlines; "
           "'timer': an rclpy timer on the executor", choices=LOOP_MODES, read_only=True),
+        S("fifo_priority", "int", 0, "SCHED_FIFO priority of the control loop thread "
+          "(0: normal scheduling; needs rtprio rights, falls back with a warning)", low=0,
+          high=99, read_only=True),
         S("executor", "string", "events", "rclpy executor for subscriptions and services",
           choices=("events", "single"), read_only=True),
         S("method", "string", "auto", "force distribution: auto = feasible method, nearest "

@@ -28,10 +28,11 @@ __all__ = [
     "TopicSpec",
 ]
 
-# 2 kHz streams: reliable so a recorder sees every message, keep_last so no publisher blocks.
+# 2 kHz streams: reliable so a recorder sees every message, keep_last so no publisher blocks;
+# 500 samples (0.25 s at 2 kHz) of history so a subscriber stalled by the OS can catch up.
 STREAM_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
-    depth=10,
+    depth=500,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )

@@ -18,6 +18,7 @@ cdpr_force_node:
   ros__parameters:
     robot_file: paper_r2_frame
     control_rate: 2000.0             # Hz
+    fifo_priority: 40                # real-time loop thread where allowed
     method: auto                     # puncture, nearest corner outside the WFW
     feasible_method: puncture
     p: 20.0
