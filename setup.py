@@ -31,6 +31,7 @@ setup(
             "whatif = cdpr_tools.whatif:main",
             "param = cdpr_tools.param_tool:main",
             "scenario = cdpr_tools.scenario:main",
+            "baginfo = cdpr_tools.baginfo:main",
         ],
     },
 )
