@@ -121,6 +121,7 @@ class ForceNode(Node):
         ]
         self._running = True
         self._thread: threading.Thread | None = None
+        self._timer = None
         if values["loop_mode"] == "timer":
             self._timer = self.create_timer(1.0 / self.rt_params.control_rate, self.tick)
         else:
@@ -189,6 +190,8 @@ class ForceNode(Node):
         new = ForceParams.from_values(self._values)
         self._next_distributor = self._make_distributor(new, set(self._broken))
         self.rt_params = new
+        if self._timer is not None:
+            self._timer.timer_period_ns = round(1e9 / new.control_rate)
 
     # ---- subscriptions ----------------------------------------------------------------
     def _on_state(self, msg: PlatformState) -> None:
