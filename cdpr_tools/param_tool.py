@@ -20,29 +20,14 @@ from rcl_interfaces.msg import Parameter, ParameterType, ParameterValue
 from rcl_interfaces.srv import DescribeParameters, GetParameters, ListParameters, SetParameters
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.parameter import parameter_value_to_python
 
-__all__ = ["ParamClient", "from_parameter_value", "main", "parse_value"]
-
-_FIELDS = {
-    ParameterType.PARAMETER_BOOL: "bool_value",
-    ParameterType.PARAMETER_INTEGER: "integer_value",
-    ParameterType.PARAMETER_DOUBLE: "double_value",
-    ParameterType.PARAMETER_STRING: "string_value",
-    ParameterType.PARAMETER_BYTE_ARRAY: "byte_array_value",
-    ParameterType.PARAMETER_BOOL_ARRAY: "bool_array_value",
-    ParameterType.PARAMETER_INTEGER_ARRAY: "integer_array_value",
-    ParameterType.PARAMETER_DOUBLE_ARRAY: "double_array_value",
-    ParameterType.PARAMETER_STRING_ARRAY: "string_array_value",
-}
+__all__ = ["ParamClient", "main", "parse_value"]
 
 
-def from_parameter_value(v: ParameterValue) -> Any:
-    """The Python value held by a ParameterValue (None when unset)."""
-    field = _FIELDS.get(v.type)
-    if field is None:
-        return None
-    value = getattr(v, field)
-    return list(value) if v.type >= ParameterType.PARAMETER_BYTE_ARRAY else value
+def _plain(value: Any) -> Any:
+    """Arrays as plain lists (rclpy returns array.array for numeric arrays)."""
+    return list(value) if hasattr(value, "tolist") or isinstance(value, tuple) else value
 
 
 def parse_value(text: str) -> ParameterValue:
@@ -101,7 +86,9 @@ class ParamClient:
 
     def get(self, names: list[str]) -> dict[str, Any]:
         res = self._call(GetParameters, "get_parameters", GetParameters.Request(names=names))
-        return {n: from_parameter_value(v) for n, v in zip(names, res.values, strict=True)}
+        return {
+            n: _plain(parameter_value_to_python(v)) for n, v in zip(names, res.values, strict=True)
+        }
 
     def set(self, name: str, value: ParameterValue) -> tuple[bool, str]:
         req = SetParameters.Request(parameters=[Parameter(name=name, value=value)])

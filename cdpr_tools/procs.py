@@ -6,12 +6,15 @@ and the integration tests (this machine has no launch).
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import os
 import random
 import signal
 import subprocess
 import sys
 import time
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 
 __all__ = ["ROOT", "NodeProcess", "executable", "free_domain_id", "ros_env"]
@@ -28,6 +31,56 @@ _EXECUTABLES = {
 def free_domain_id(low: int = 101, high: int = 200) -> int:
     """A ROS_DOMAIN_ID for this run (random, so parallel runs rarely meet)."""
     return random.Random(os.getpid() ^ time.time_ns()).randint(low, high)
+
+
+_DOMAIN_LOCKS = Path("/tmp/cdpr_ros_domains")
+
+
+@contextlib.contextmanager
+def reserve_domain(domains: Sequence[int], start: int = 0) -> Iterator[int | None]:
+    """Hold a ROS_DOMAIN_ID of ``domains`` that no other process on this machine holds.
+
+    A flock on /tmp/cdpr_ros_domains/<id>.lock reserves it (parallel test runs, demos);
+    yields None when every domain is taken.
+    """
+    _DOMAIN_LOCKS.mkdir(exist_ok=True)
+    for i in range(len(domains)):
+        domain = domains[(start + i) % len(domains)]
+        fd = os.open(_DOMAIN_LOCKS / f"{domain}.lock", os.O_CREAT | os.O_RDWR, 0o666)
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            os.close(fd)
+            continue
+        try:
+            yield domain
+        finally:
+            fcntl.flock(fd, fcntl.LOCK_UN)
+            os.close(fd)
+        return
+    yield None
+
+
+def split_ros_args(argv: Sequence[str]) -> tuple[list[str], list[str]]:
+    """``argv[1:]`` split into (tool options, ``--ros-args … [--]`` sections).
+
+    Unlike ``rclpy.utilities.remove_ros_args`` this keeps ``old:=new`` outside ``--ros-args``
+    (rcl would take it for a deprecated remap rule) for the tool's own options.
+    """
+    cli: list[str] = []
+    ros: list[str] = []
+    in_ros = False
+    for arg in argv[1:]:
+        if arg == "--ros-args":
+            in_ros = True
+            ros.append(arg)
+        elif in_ros:
+            ros.append(arg)
+            if arg == "--":
+                in_ros = False
+        else:
+            cli.append(arg)
+    return cli, ros
 
 
 def ros_env(domain_id: int) -> dict[str, str]:

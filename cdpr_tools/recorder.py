@@ -52,6 +52,7 @@ from rclpy.task import Future
 
 from cdpr_tools import topics as topic_table
 from cdpr_tools.bag import BagError, BagWriter, normalize_type_name
+from cdpr_tools.procs import split_ros_args
 
 __all__ = ["Recorder", "RecorderOptions", "main", "parse_args"]
 
@@ -426,28 +427,6 @@ def parse_args(argv: Sequence[str]) -> tuple[RecorderOptions, set[str]]:
         fifo_priority=ns.fifo_priority,
     )
     return opts, given
-
-
-def split_ros_args(argv: Sequence[str]) -> tuple[list[str], list[str]]:
-    """``argv[1:]`` split into (tool options, ``--ros-args … [--]`` sections).
-
-    Unlike ``rclpy.utilities.remove_ros_args`` this keeps ``old:=new`` outside ``--ros-args``
-    (rcl would take it for a deprecated remap rule) for the tool's own options.
-    """
-    cli: list[str] = []
-    ros: list[str] = []
-    in_ros = False
-    for arg in argv[1:]:
-        if arg == "--ros-args":
-            in_ros = True
-            ros.append(arg)
-        elif in_ros:
-            ros.append(arg)
-            if arg == "--":
-                in_ros = False
-        else:
-            cli.append(arg)
-    return cli, ros
 
 
 def _make_executor(kind: str) -> Any:

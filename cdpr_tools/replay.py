@@ -58,6 +58,7 @@ from rclpy.task import Future
 from std_msgs.msg import Bool
 
 from cdpr_tools.bag import BagError, BagReader, normalize_type_name
+from cdpr_tools.procs import split_ros_args
 from cdpr_tools.topics import PARAMETER_EVENTS, TOPICS
 
 try:
@@ -549,28 +550,6 @@ def _summary(stats: ReplayStats) -> Iterator[str]:
             f"replay: deadline error p50 {stats.percentile_us(50):.1f} us, "
             f"p99 {stats.percentile_us(99):.1f} us, max {max(stats.late_ns) / 1000.0:.1f} us"
         )
-
-
-def split_ros_args(argv: Sequence[str]) -> tuple[list[str], list[str]]:
-    """``argv[1:]`` split into (tool options, ``--ros-args … [--]`` sections).
-
-    Unlike ``rclpy.utilities.remove_ros_args`` this keeps ``old:=new`` outside ``--ros-args``
-    (rcl would take it for a deprecated remap rule) for the tool's own options.
-    """
-    cli: list[str] = []
-    ros: list[str] = []
-    in_ros = False
-    for arg in argv[1:]:
-        if arg == "--ros-args":
-            in_ros = True
-            ros.append(arg)
-        elif in_ros:
-            ros.append(arg)
-            if arg == "--":
-                in_ros = False
-        else:
-            cli.append(arg)
-    return cli, ros
 
 
 def main(args: Sequence[str] | None = None) -> int:

@@ -2,41 +2,38 @@
 
 from __future__ import annotations
 
-import fcntl
 import os
 from collections.abc import Iterator
-from pathlib import Path
 
 import pytest
 
-_DOMAIN_LOCK_DIR = Path("/tmp/cdpr_ros_domains")
+from cdpr_tools.procs import reserve_domain
+
 _domain_calls = [0]  # successive tests of one run start at different domains
+
+
+def _domain_fixture(domains: range, monkeypatch: pytest.MonkeyPatch | None) -> Iterator[int]:
+    start = os.getpid() * 7 + _domain_calls[0]
+    _domain_calls[0] += 1
+    with reserve_domain(domains, start) as domain:
+        if domain is None:
+            pytest.skip(f"no free ROS domain in {domains.start}..{domains.stop - 1}")
+        if monkeypatch is not None:
+            monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
+            monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        yield domain
 
 
 @pytest.fixture
 def ros_domain(monkeypatch: pytest.MonkeyPatch) -> Iterator[int]:
     """A ROS_DOMAIN_ID (10..100) no other test on this machine holds; set in os.environ.
 
-    A flock on /tmp/cdpr_ros_domains/<id>.lock reserves the domain across concurrent pytest
-    runs; discovery stays on loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST).
+    Discovery stays on loopback (ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST).
     """
-    _DOMAIN_LOCK_DIR.mkdir(exist_ok=True)
-    start = os.getpid() * 7 + _domain_calls[0]
-    _domain_calls[0] += 1
-    for i in range(91):
-        domain = 10 + (start + i) % 91
-        fd = os.open(_DOMAIN_LOCK_DIR / f"{domain}.lock", os.O_CREAT | os.O_RDWR, 0o666)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
-            continue
-        monkeypatch.setenv("ROS_DOMAIN_ID", str(domain))
-        monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-        try:
-            yield domain
-        finally:
-            fcntl.flock(fd, fcntl.LOCK_UN)
-            os.close(fd)
-        return
-    pytest.skip("no free ROS domain in 10..100")
+    yield from _domain_fixture(range(10, 101), monkeypatch)
+
+
+@pytest.fixture(scope="module")
+def ros_domain_module() -> Iterator[int]:
+    """A domain held for a whole test module (child processes get it via procs.ros_env)."""
+    yield from _domain_fixture(range(101, 141), None)

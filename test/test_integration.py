@@ -9,7 +9,6 @@ from __future__ import annotations
 
 import math
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -40,30 +39,6 @@ def rescue_run(tmp_path_factory, request):
     out = tmp_path_factory.mktemp("rescue")
     bag, summary = run_demo(PARAMS, out, "itest", domain, timeout_s=90.0)
     return bag, summary, load_run(bag)
-
-
-@pytest.fixture(scope="module")
-def ros_domain_module():
-    """A module-scoped domain (the shared fixture is function-scoped)."""
-    import fcntl
-    import os
-
-    lock_dir = Path("/tmp/cdpr_ros_domains")
-    lock_dir.mkdir(exist_ok=True)
-    for domain in range(71, 101):
-        fd = os.open(lock_dir / f"{domain}.lock", os.O_CREAT | os.O_RDWR, 0o666)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
-            continue
-        try:
-            yield domain
-        finally:
-            fcntl.flock(fd, fcntl.LOCK_UN)
-            os.close(fd)
-        return
-    pytest.skip("no free ROS domain")
 
 
 def test_rescue_reaches_the_goal(rescue_run):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import fcntl
 import math
 import os
 import signal
@@ -26,38 +25,25 @@ from std_msgs.msg import UInt16  # noqa: E402
 
 from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint  # noqa: E402
 from cdpr_sim_node.node import PARAMS, Params, check_params  # noqa: E402
+from cdpr_tools.procs import reserve_domain  # noqa: E402
 from cdpr_tools.topics import CABLE_BREAK, REQUEST_BREAK, SETPOINT, STATE  # noqa: E402
 
 pytestmark = pytest.mark.ros
 
 ROOT = Path(__file__).resolve().parents[1]
 SIM_NODE = ROOT / "install" / "cdpr_control" / "lib" / "cdpr_control" / "sim_node"
-_LOCKS = Path("/tmp/cdpr_ros_domains")  # same reservation scheme as conftest.ros_domain
 _DOMAINS = range(41, 71)  # other suites use low numbers
 
 
 @pytest.fixture
 def domain(monkeypatch: pytest.MonkeyPatch) -> Iterator[int]:
     """A ROS_DOMAIN_ID in 41..70 reserved with a flock; loopback discovery only."""
-    _LOCKS.mkdir(exist_ok=True)
-    offset = os.getpid() % len(_DOMAINS)
-    for i in range(len(_DOMAINS)):
-        d = _DOMAINS[(offset + i) % len(_DOMAINS)]
-        fd = os.open(_LOCKS / f"{d}.lock", os.O_CREAT | os.O_RDWR, 0o666)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
-            continue
+    with reserve_domain(_DOMAINS, os.getpid()) as d:
+        if d is None:
+            pytest.skip("no free ROS domain in 41..70")
         monkeypatch.setenv("ROS_DOMAIN_ID", str(d))
         monkeypatch.setenv("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
-        try:
-            yield d
-        finally:
-            fcntl.flock(fd, fcntl.LOCK_UN)
-            os.close(fd)
-        return
-    pytest.skip("no free ROS domain in 41..70")
+        yield d
 
 
 class Sim:
