@@ -259,8 +259,10 @@ def test_bad_setpoints_and_break_requests_do_not_kill_it(start_sim, probe) -> No
     assert (held.pose.position.x, held.pose.position.y) == (0.35, 0.8)  # still held
     assert list(held.applied_forces) == [0.0] * 5
     send([20.0, 30.0, -5.0, 40.0, 10.0])  # valid: releases the hold, -5 N applied as 0 N
+    applied = [20.0, 30.0, 0.0, 40.0, 10.0]
+    # The state stream keeps a deep history: wait for the backlog, not a fixed time.
+    assert probe.spin_until(lambda: list(probe.states[-1][1].applied_forces) == applied, 5.0)
     _, moving = probe.states[-1]
-    assert list(moving.applied_forces) == [20.0, 30.0, 0.0, 40.0, 10.0]
     assert (moving.pose.position.x, moving.pose.position.y) != (0.35, 0.8)
     send([1.0, 2.0])  # bad again: the previous command is kept
     assert list(probe.states[-1][1].applied_forces) == [20.0, 30.0, 0.0, 40.0, 10.0]
@@ -333,9 +335,12 @@ def test_bad_parameter_sets_are_rejected_with_a_reason(start_sim, probe) -> None
 
     assert set_one("publish_every", 4).successful  # a good one is applied
     probe.states.clear()
-    assert probe.spin_until(lambda: len(probe.states) >= 20, 5.0)
-    steps = [m.step for _, m in probe.states[-10:]]  # older ones may still be in flight
-    assert all(s % 4 == 0 for s in steps) and steps == sorted(steps), steps
+
+    def every_fourth() -> bool:  # older states may still be in flight (deep stream history)
+        steps = [m.step for _, m in probe.states[-10:]]
+        return len(steps) == 10 and all(s % 4 == 0 for s in steps) and steps == sorted(steps)
+
+    assert probe.spin_until(every_fourth, 10.0), [m.step for _, m in probe.states[-10:]]
     assert set_one("break_cable", 4).successful
     assert get(["break_cable"])[0].integer_value == 4
     assert sim.proc.poll() is None, sim.output()
