@@ -42,6 +42,7 @@ from __future__ import annotations
 
 import argparse
 import csv
+import itertools
 import json
 import math
 import sys
@@ -609,10 +610,16 @@ def _spikes(
     params = [ForceParams.from_values(v) for v in res.values]
     removal = _removal_schedule(rec, cables, breaks)
     rec_f = np.array([c.forces for c in rec.cycles])
-    ok = np.array([k == "computed" for k in res.kind])
-    consecutive = ok[1:] & ok[:-1] & (np.diff([c.cycle for c in rec.cycles]) == 1)
-    steps = np.max(np.abs(np.diff(rec_f, axis=0)), axis=1)[consecutive] if len(rec_f) > 1 else []
+    ok = np.flatnonzero([k == "computed" for k in res.kind])
+    # typical step between successive computed cycles on different states (at 2 kHz over a
+    # 1 kHz state stream every other cycle reuses the state: a zero step)
+    new_state = np.array(
+        [rec.cycles[b].state_ns != rec.cycles[a].state_ns for a, b in itertools.pairwise(ok)],
+        dtype=bool,
+    )
+    steps = np.max(np.abs(rec_f[ok[1:]] - rec_f[ok[:-1]]), axis=1)[new_state] if ok.size else []
     typical = float(np.median(steps)) if len(steps) else math.nan
+    p99 = float(np.percentile(steps, 99)) if len(steps) else math.nan
     for j, ch in enumerate(rec.changes):
         k = sch.switch_cycle[j]
         item = {
@@ -620,22 +627,24 @@ def _spikes(
             "values": ch.values,
             "cycle": None if k is None else rec.cycles[k].cycle,
         }
-        if k is None or k == 0 or not (ok[k] and ok[k - 1]):
+        before = ok[ok < k] if k is not None else ok[:0]
+        if k is None or res.kind[k] != "computed" or not before.size:
             out.append(item)
             continue
-        c = rec.cycles[k]
+        c, prev = rec.cycles[k], int(before[-1])
         old = _make_distributor(rec.robot, params[j], set(removal[k]))
         old_res, _ = _step(rec, old, params[j], k, "computed")
         item.update(
             t_s=(c.state_ns - rec.t0_ns) * 1e-9,
+            previous_cycle=rec.cycles[prev].cycle,
             delay_cycles=int(sum(1 for cc in rec.cycles[:k] if cc.stamp_ns > ch.stamp_ns)),
             delay_ms=(c.stamp_ns - ch.stamp_ns) * 1e-6,
             forced=sch.forced[j],
-            recorded_jump_N=_jump(rec_f[k], rec_f[k - 1]),
-            whatif_jump_N=_jump(res.forces[k], res.forces[k - 1]),
+            recorded_jump_N=_jump(rec_f[k], rec_f[prev]),
+            whatif_jump_N=_jump(res.forces[k], res.forces[prev]),
             param_jump_N=_jump(res.forces[k], old_res.forces),
             typical_jump_N=typical,
-            max_typical_jump_N=float(np.max(steps)) if len(steps) else math.nan,
+            p99_jump_N=p99,
         )
         item["extra_spike_N"] = item["recorded_jump_N"] - item["whatif_jump_N"]
         out.append(item)
@@ -922,8 +931,8 @@ def format_summary(s: Mapping[str, Any]) -> str:
             lines.append(
                 f"    jump    : recorded {sp['recorded_jump_N']:.4f} N, what-if "
                 f"{sp['whatif_jump_N']:.4f} N (extra {sp['extra_spike_N']:+.2e} N); change "
-                f"alone {sp['param_jump_N']:.4f} N; typical step {sp['typical_jump_N']:.4f} N "
-                f"(max {sp['max_typical_jump_N']:.4f} N)"
+                f"alone {sp['param_jump_N']:.4f} N; step per new state: median "
+                f"{sp['typical_jump_N']:.4f} N, p99 {sp['p99_jump_N']:.4f} N"
             )
     ov = ", ".join(f"{a}={b}" for a, b in s["overrides"].items()) or "none"
     lines.append(f"overrides   : {ov} (replace the recorded value for the whole run)")
