@@ -84,12 +84,13 @@ def analyse(bag: Path) -> dict[str, float]:
     period = np.diff(stamps_a) * 1e-3  # us
     # A 2 kHz controller on a 1 kHz state uses each state twice; the first use measures the
     # transport + compute latency, the second adds half a state period by design.
-    lat_first = []
+    lat_first, compute_first = [], []
     seen: set[int] = set()
-    for st, latency in zip(state_of, lat, strict=True):
-        if st not in seen:
+    for st, latency, c in zip(state_of, lat, compute, strict=True):
+        if st not in seen:  # the cycle that computed this state's forces (the next reuses them)
             seen.add(st)
             lat_first.append(latency)
+            compute_first.append(c)
     lat_a = np.array(lat_first) * 1e-3
     span = (stamps_a[-1] - stamps_a[0]) * 1e-9
     return {
@@ -98,7 +99,7 @@ def analyse(bag: Path) -> dict[str, float]:
         "p99_us": float(np.percentile(period, 99)),
         "max_us": float(period.max()),
         "late_pct": float(100.0 * np.mean(period > 750.0)),
-        "compute_us": float(np.median(compute) * 1e6),
+        "compute_us": float(np.median(compute_first) * 1e6),
         "lat_p50_us": float(np.percentile(lat_a, 50)),
         "lat_p99_us": float(np.percentile(lat_a, 99)),
         "lost_setpoints": int(np.sum(np.diff(cycles) - 1)),

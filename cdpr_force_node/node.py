@@ -92,6 +92,8 @@ class ForceNode(Node):
         self._pending_breaks: list[int] = []
         self.latest_state: tuple | None = None  # (x, x_dot, stamp_msg, rx_monotonic, intact)
         self._stats = _Stats()
+        # The 2 kHz loop sees each 1 kHz state twice: the forces of a state are computed once.
+        self._cache: tuple | None = None
         self._stale = True
         self._last_producer = Producer.SAFE_HOLD
         self._warn_t = 0.0
@@ -273,12 +275,16 @@ class ForceNode(Node):
         dist = self.distributor
         stale = state is None or (t0 - state[3]) > params.stale_timeout
         self._stale = stale
+        cache = self._cache
         if stale:
             res, w = safe_hold(dist, np.zeros(self.robot.n), "stale state"), np.zeros(self.robot.n)
+        elif cache is not None and cache[0] is state and cache[1] is params:
+            res, w = cache[2], cache[3]  # same state, same parameters: the same forces
         else:
             res, w = controller_step(
                 self.robot, dist, state[0], state[1], params.goal_pose, params.gains
             )
+            self._cache = (state, params, res, w)
         compute = time.monotonic() - t0
         self._publish(res.forces, res.producer, res.wrench_met, w, res.residual, compute, state)
         self._account(t0, compute, res.producer)
@@ -287,6 +293,7 @@ class ForceNode(Node):
         # called from the 2 kHz tick
         nd = self._next_distributor
         if nd is not None:
+            self._cache = None
             self._next_distributor = None
             for i in self._broken:
                 if nd.active[i]:
@@ -302,6 +309,7 @@ class ForceNode(Node):
             if i not in self._broken:
                 self._broken.add(i)
                 self.distributor.remove_cable(i)
+                self._cache = None
 
     def _publish(self, forces, producer, met, w, residual, compute, state) -> None:
         # called from the 2 kHz tick
