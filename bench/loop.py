@@ -42,8 +42,6 @@ def run_candidate(name: str, seconds: float, out: Path) -> dict[str, float]:
     domain = free_domain_id()
     bag = out / f"loop_{name}.mcap"
     base = ["--ros-args", "--params-file", str(PARAMS)]
-    rec = NodeProcess("recorder", ["-o", str(bag), *base], domain, out / name)
-    time.sleep(1.0)
     force = NodeProcess(
         "force_node",
         [*base, "-p", f"loop_mode:={loop_mode}", "-p", f"executor:={executor}"],
@@ -51,6 +49,8 @@ def run_candidate(name: str, seconds: float, out: Path) -> dict[str, float]:
         out / name,
     )
     time.sleep(1.0)
+    rec = NodeProcess("recorder", ["-o", str(bag), *base], domain, out / name)
+    time.sleep(1.5)
     sim = NodeProcess("sim_node", [*base, "-p", f"max_duration:={seconds}"], domain, out / name)
     try:
         sim.wait(seconds + 60.0)

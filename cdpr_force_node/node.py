@@ -14,7 +14,7 @@ import os
 import sys
 import threading
 import time
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import rclpy
@@ -51,6 +51,12 @@ def _robot_defaults(robot: RobotModel) -> dict[str, Any]:
     }
 
 
+class _Snapshot(NamedTuple):
+    params: ForceParams
+    distributor: ForceDistributor
+    generation: int  # counts accepted parameter changes; published with every setpoint
+
+
 class _Stats:
     """Loop timing statistics, written by the tick, read by the diagnostics timer."""
 
@@ -84,10 +90,12 @@ class ForceNode(Node):
                 f"goal_pose has {len(values['goal_pose'])} entries, robot "
                 f"{self.robot.name} needs {self.robot.pose_size}"
             )
-        self.rt_params = ForceParams.from_values(values)
         self._values = values
-        self.distributor = self._make_distributor(self.rt_params, set())
-        self._next_distributor: ForceDistributor | None = None
+        params = ForceParams.from_values(values)
+        # Parameters and the distributor built for them travel together as one immutable
+        # snapshot: post-set publishes a new one, the tick adopts it at a cycle boundary.
+        self._pending = _Snapshot(params, self._make_distributor(params, set()), 0)
+        self._active = self._pending
         self._broken: set[int] = set()
         self._pending_breaks: list[int] = []
         self.latest_state: tuple | None = None  # (x, x_dot, stamp_msg, rx_monotonic, intact)
@@ -190,8 +198,8 @@ class ForceNode(Node):
             if p.name in self._specs:
                 self._values[p.name] = p.value
         new = ForceParams.from_values(self._values)
-        self._next_distributor = self._make_distributor(new, set(self._broken))
-        self.rt_params = new
+        gen = self._pending.generation + 1
+        self._pending = _Snapshot(new, self._make_distributor(new, set(self._broken)), gen)
         if self._timer is not None:
             self._timer.timer_period_ns = round(1e9 / new.control_rate)
 
@@ -266,52 +274,60 @@ class ForceNode(Node):
             elif delay < -period:  # far behind: resynchronise instead of bursting
                 deadline = time.monotonic()
 
+    @property
+    def rt_params(self) -> ForceParams:
+        """The parameters the control loop runs with now."""
+        return self._active.params
+
+    @property
+    def distributor(self) -> ForceDistributor:
+        return self._active.distributor
+
     def tick(self) -> None:
         """One control cycle. # called from the 2 kHz tick"""
         t0 = time.monotonic()
-        self._apply_pending()
-        params = self.rt_params
-        state = self.latest_state
-        dist = self.distributor
+        state = self.latest_state  # read once: the breaks and the forces see the same state
+        snap = self._adopt(state)
+        params, dist = snap.params, snap.distributor
         stale = state is None or (t0 - state[3]) > params.stale_timeout
         self._stale = stale
         cache = self._cache
         if stale:
             res, w = safe_hold(dist, np.zeros(self.robot.n), "stale state"), np.zeros(self.robot.n)
-        elif cache is not None and cache[0] is state and cache[1] is params:
-            res, w = cache[2], cache[3]  # same state, same parameters: the same forces
+        elif cache is not None and cache[0] is state and cache[1] is snap:
+            res, w = cache[2], cache[3]  # same state, same snapshot: the same forces
         else:
             res, w = controller_step(
                 self.robot, dist, state[0], state[1], params.goal_pose, params.gains
             )
-            self._cache = (state, params, res, w)
+            self._cache = (state, snap, res, w)
         compute = time.monotonic() - t0
-        self._publish(res.forces, res.producer, res.wrench_met, w, res.residual, compute, state)
+        self._publish(res, w, compute, state, snap)
         self._account(t0, compute, res.producer)
 
-    def _apply_pending(self) -> None:
+    def _adopt(self, state: tuple | None) -> _Snapshot:
+        """Swap in a new parameter snapshot and apply cable breaks, at the cycle boundary.
+
         # called from the 2 kHz tick
-        nd = self._next_distributor
-        if nd is not None:
+        """
+        snap = self._pending  # one read: a newer post-set can only replace it, never be lost
+        if snap is not self._active:
+            self._active = snap
             self._cache = None
-            self._next_distributor = None
-            for i in self._broken:
-                if nd.active[i]:
-                    nd.remove_cable(i)
-            self.distributor = nd
-        state = self.latest_state
         if state is not None and state[4]:
             for i, ok in enumerate(state[4]):
                 if not ok and i not in self._broken:
                     self._pending_breaks.append(i)
         while self._pending_breaks:
-            i = self._pending_breaks.pop()
-            if i not in self._broken:
-                self._broken.add(i)
-                self.distributor.remove_cable(i)
+            self._broken.add(self._pending_breaks.pop())
+        dist = snap.distributor
+        for i in self._broken:
+            if dist.active[i]:
+                dist.remove_cable(i)
                 self._cache = None
+        return snap
 
-    def _publish(self, forces, producer, met, w, residual, compute, state) -> None:
+    def _publish(self, res, w, compute: float, state, snap: _Snapshot) -> None:
         # called from the 2 kHz tick
         msg = self._msg
         now_ns = time.time_ns()
@@ -319,17 +335,18 @@ class ForceNode(Node):
         msg.header.frame_id = "base"
         if state is not None:
             msg.state_stamp = state[2]
-        fa = array.array("d", forces.tobytes())
+        fa = array.array("d", res.forces.tobytes())
         msg.forces = fa
-        msg.cable_active = self.distributor.active.tolist()
-        msg.method = int(producer)
-        msg.method_name = _METHOD_NAMES[producer]
-        msg.wrench_met = bool(met)
+        msg.cable_active = snap.distributor.active.tolist()
+        msg.method = int(res.producer)
+        msg.method_name = _METHOD_NAMES[res.producer]
+        msg.wrench_met = bool(res.wrench_met)
         msg.desired_wrench = array.array("d", w.tobytes())
-        msg.achieved_wrench = array.array("d", (w - residual).tobytes())
-        msg.residual_norm = float(math.sqrt(float(residual @ residual)))
+        msg.achieved_wrench = array.array("d", (w - res.residual).tobytes())
+        msg.residual_norm = float(math.sqrt(float(res.residual @ res.residual)))
         msg.compute_time = compute
         msg.cycle = self._stats.cycles
+        msg.param_generation = snap.generation
         self.pub_setpoint.publish(msg)
         self._effort.data = fa
         self.pub_effort.publish(self._effort)

@@ -31,15 +31,25 @@ def run_demo(
     bag = bag_dir / f"{bag_prefix}_{stamp}.mcap"
     log_dir = out_dir / f"logs_{stamp}"
     ros_args = ["--ros-args", "--params-file", str(params_file)]
+    # The force node first, so the recorder finds it and stores its parameters; the sim
+    # holds the platform until both listen (wait_for_subscribers) and a real setpoint comes.
+    force = NodeProcess("force_node", ros_args, domain_id, log_dir)
+    time.sleep(1.0)
     recorder = NodeProcess(
         "recorder",
-        ["-o", str(bag), "--meta", f"params_file={params_file.name}", *ros_args],
+        [
+            "-o",
+            str(bag),
+            "--discovery-wait",
+            "2.5",
+            "--meta",
+            f"params_file={params_file.name}",
+            *ros_args,
+        ],
         domain_id,
         log_dir,
     )
-    time.sleep(1.0)  # the recorder subscribes before anything is published
-    force = NodeProcess("force_node", ros_args, domain_id, log_dir)
-    time.sleep(1.0)
+    time.sleep(3.5)  # the recorder's discovery wait and parameter query
     sim = NodeProcess("sim_node", ros_args, domain_id, log_dir)
     try:
         if sim.wait(timeout_s) is None:

@@ -20,3 +20,4 @@ float64[] achieved_wrench       # -A^T f produced by the forces (equals w when w
 float64 residual_norm           # ||A^T f + w|| [N, N m mixed]
 float64 compute_time            # time spent in the force distribution for this cycle [s]
 uint64 cycle                    # control cycle counter [-]
+uint32 param_generation         # accepted parameter changes in force for this cycle [-]
