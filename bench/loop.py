@@ -6,10 +6,10 @@ and prints, from the recorded bag: achieved rate, period p50/p99/max, late cycle
 receive time of a setpoint minus that of the state it was computed from, both measured in
 the recorder process), and messages lost (gaps in the step/cycle counters).
 
-Candidates: thread+events (dedicated loop thread with absolute deadlines, EventsExecutor
-for subscriptions), timer+events (rclpy timer on the EventsExecutor), timer+single
-(SingleThreadedExecutor). Goal on 2 cores: >= 1995 Hz, p99 <= 600 us, late <= 0.2 %,
-latency p99 <= 400 us.
+Candidates: thread+events[+fifo] (dedicated loop thread with absolute deadlines, optionally
+SCHED_FIFO 40; EventsExecutor for subscriptions), timer+events (rclpy timer on the
+EventsExecutor), timer+single (SingleThreadedExecutor). Goal on 2 cores: >= 1995 Hz,
+p99 <= 600 us, late <= 0.2 %, latency p99 <= 400 us.
 
 Run: .venv/bin/python bench/loop.py [--seconds 30] [--candidates thread+events ...]
 """
@@ -31,6 +31,7 @@ from cdpr_tools.procs import ROOT, NodeProcess, free_domain_id
 
 PARAMS = ROOT / "config/params/paper_r2_rescue.yaml"
 CANDIDATES = {
+    "thread+events+fifo": ("thread", "events"),
     "thread+events": ("thread", "events"),
     "timer+events": ("timer", "events"),
     "timer+single": ("timer", "single"),
@@ -42,12 +43,17 @@ def run_candidate(name: str, seconds: float, out: Path) -> dict[str, float]:
     domain = free_domain_id()
     bag = out / f"loop_{name}.mcap"
     base = ["--ros-args", "--params-file", str(PARAMS)]
-    force = NodeProcess(
-        "force_node",
-        [*base, "-p", f"loop_mode:={loop_mode}", "-p", f"executor:={executor}"],
-        domain,
-        out / name,
-    )
+    fifo = 40 if name.endswith("+fifo") else 0
+    args = [
+        *base,
+        "-p",
+        f"loop_mode:={loop_mode}",
+        "-p",
+        f"executor:={executor}",
+        "-p",
+        f"fifo_priority:={fifo}",
+    ]
+    force = NodeProcess("force_node", args, domain, out / name)
     time.sleep(1.0)
     rec = NodeProcess("recorder", ["-o", str(bag), *base], domain, out / name)
     time.sleep(1.5)
@@ -63,7 +69,7 @@ def run_candidate(name: str, seconds: float, out: Path) -> dict[str, float]:
 def analyse(bag: Path) -> dict[str, float]:
     reader = BagReader(bag)
     state_rx: dict[int, int] = {}
-    stamps, cycles, compute, lat, steps, state_of = [], [], [], [], [], []
+    stamps, cycles, compute, lat, steps, state_of, all_cycles = [], [], [], [], [], [], []
     for m in reader.messages([topics.STATE.name, topics.SETPOINT.name]):
         if m.topic == topics.STATE.name:
             s = deserialize_message(m.data, PlatformState)
@@ -71,6 +77,7 @@ def analyse(bag: Path) -> dict[str, float]:
             steps.append(s.step)
         else:
             sp = deserialize_message(m.data, WinchSetpoint)
+            all_cycles.append(sp.cycle)
             st = sp.state_stamp.sec * 10**9 + sp.state_stamp.nanosec
             if st not in state_rx:
                 continue  # computed before the first recorded state
@@ -102,7 +109,7 @@ def analyse(bag: Path) -> dict[str, float]:
         "compute_us": float(np.median(compute_first) * 1e6),
         "lat_p50_us": float(np.percentile(lat_a, 50)),
         "lat_p99_us": float(np.percentile(lat_a, 99)),
-        "lost_setpoints": int(np.sum(np.diff(cycles) - 1)),
+        "lost_setpoints": int(np.sum(np.diff(all_cycles) - 1)),
         "lost_states": int(np.sum(np.diff(steps) - 1)),
         "setpoints": len(cycles),
     }

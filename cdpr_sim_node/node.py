@@ -24,6 +24,7 @@ not: ``break_time`` and ``max_duration`` are measured in motion time (from the r
 from __future__ import annotations
 
 import array
+import os
 import signal
 import threading
 import time
@@ -228,6 +229,17 @@ PARAMS: tuple[ParamSpec, ...] = (
         read_only=True,
     ),
     ParamSpec(
+        "fifo_priority",
+        "int",
+        0,
+        "SCHED_FIFO priority of the stepping thread (0: normal scheduling; needs rtprio "
+        "rights, falls back with a warning) [-]",
+        unit="",
+        low=0,
+        high=99,
+        read_only=True,
+    ),
+    ParamSpec(
         "frame_id",
         "string",
         "base",
@@ -255,6 +267,7 @@ class Params:
     hold_timeout: float
     hold_until_first_setpoint: bool
     wait_for_subscribers: int
+    fifo_priority: int
     frame_id: str
 
     @classmethod
@@ -451,6 +464,13 @@ class SimNode(Node):
 
     def _run(self) -> None:
         """Step at absolute deadlines anchor + k dt / realtime_factor (monotonic clock)."""
+        if self.rt_params.fifo_priority > 0:
+            try:  # pid 0 from this thread: only the stepping thread
+                os.sched_setscheduler(
+                    0, os.SCHED_FIFO, os.sched_param(self.rt_params.fifo_priority)
+                )
+            except (OSError, AttributeError) as err:
+                self.get_logger().warning(f"SCHED_FIFO not allowed ({err}); normal priority")
         dt = self.rt_params.step_size
         dt_ns = round(dt * 1e9)
         stamp0 = self.get_clock().now().nanoseconds

@@ -13,6 +13,7 @@ cdpr_sim_node:
     hold_timeout: 60.0               # s: give up if no controller shows up
     hold_until_first_setpoint: true
     wait_for_subscribers: 2          # force node + recorder matched before the motion starts
+    fifo_priority: 0                 # 30: real-time stepping thread (no gain measured here)
 
 cdpr_force_node:
   ros__parameters:
