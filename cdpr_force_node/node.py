@@ -32,23 +32,60 @@ from cdpr_tools.ros_params import check_value, declare_params
 from .controller import controller_step, safe_hold
 from .distribution import ForceDistributor, Producer
 from .errors import CdprError
-from .params import FORCE_PARAMS, ForceParams
+from .params import FORCE_PARAMS, ForceParams, make_distributor, robot_defaults
 from .robot import RobotModel, load_robot, resolve_robot_file
 
-__all__ = ["ForceNode", "main"]
+__all__ = ["ForceNode", "check_values", "main", "pose_from_state"]
 
 _METHOD_NAMES = {p: p.name.lower() for p in Producer}
 
 
-def _robot_defaults(robot: RobotModel) -> dict[str, Any]:
-    goal = np.zeros(robot.pose_size)
-    if robot.workspace is not None:
-        goal[: robot.workspace.shape[0]] = robot.workspace.mean(axis=1)
-    return {
-        "f_min": float(robot.f_min.min()),
-        "f_max": float(robot.f_max.max()),
-        "goal_pose": goal.tolist(),
-    }
+def pose_from_state(msg: PlatformState, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
+    """(x, x_dot) of a platform state message in the robot's pose coordinates.
+
+    Raises CdprError naming the problem (wrong robot, wrong sizes, NaN/Inf).
+    """
+    if msg.dof != robot.dof or len(msg.cable_intact) not in (0, robot.m):
+        raise CdprError(
+            f"state of a dof-{msg.dof} robot with {len(msg.cable_intact)} cables; "
+            f"this node runs {robot.name} (dof {robot.dof}, m {robot.m})"
+        )
+    pos, lin = msg.pose.position, msg.twist.linear
+    try:
+        if robot.dof == 2:
+            x, xd = np.array([pos.x, pos.y]), np.array([lin.x, lin.y])
+        elif robot.dof == 3:
+            x = np.array([pos.x, pos.y, msg.rpy[2]])
+            xd = np.array([lin.x, lin.y, msg.rpy_rate[2]])
+        else:
+            x = np.array([pos.x, pos.y, pos.z, *msg.rpy])
+            xd = np.array([lin.x, lin.y, lin.z, *msg.rpy_rate])
+    except IndexError as err:
+        raise CdprError("state rpy/rpy_rate are too short") from err
+    if x.shape != (robot.pose_size,) or xd.shape != (robot.pose_size,):
+        raise CdprError("state rpy/rpy_rate have the wrong length")
+    if not (np.isfinite(x).all() and np.isfinite(xd).all()):
+        raise CdprError("state contains NaN or Inf")
+    return x, xd
+
+
+def check_values(values: dict[str, Any], robot: RobotModel, specs: dict) -> str | None:
+    """Why a full set of force-node parameter values is unacceptable, or None."""
+    for name, value in values.items():
+        if name in specs and (reason := check_value(specs[name], value)):
+            return reason
+    if values["f_min"] >= values["f_max"]:
+        return f"f_min ({values['f_min']} N) must be < f_max ({values['f_max']} N)"
+    if len(values["goal_pose"]) != robot.pose_size:
+        return (
+            f"goal_pose needs {robot.pose_size} entries for robot {robot.name} "
+            f"(dof {robot.dof}), got {len(values['goal_pose'])}"
+        )
+    try:
+        make_distributor(robot, ForceParams.from_values(values), set())
+    except (CdprError, ValueError) as err:
+        return str(err)
+    return None
 
 
 class _Snapshot(NamedTuple):
@@ -82,7 +119,7 @@ class ForceNode(Node):
             declare_params(
                 self,
                 [s for s in self._specs.values() if s is not robot_spec],
-                overrides=_robot_defaults(self.robot),
+                overrides=robot_defaults(self.robot),
             )
         )
         if values["goal_pose"] and len(values["goal_pose"]) != self.robot.pose_size:
@@ -94,7 +131,7 @@ class ForceNode(Node):
         params = ForceParams.from_values(values)
         # Parameters and the distributor built for them travel together as one immutable
         # snapshot: post-set publishes a new one, the tick adopts it at a cycle boundary.
-        self._pending = _Snapshot(params, self._make_distributor(params, set()), 0)
+        self._pending = _Snapshot(params, make_distributor(self.robot, params, set()), 0)
         self._active = self._pending
         self._broken: set[int] = set()
         self._pending_breaks: list[int] = []
@@ -155,42 +192,12 @@ class ForceNode(Node):
             self._thread.join(timeout=1.0)
 
     # ---- configuration ----------------------------------------------------------------
-    def _make_distributor(self, params: ForceParams, broken: set[int]) -> ForceDistributor:
-        lo = np.full(self.robot.m, params.f_min)
-        hi = np.full(self.robot.m, params.f_max)
-        dist = ForceDistributor(self.robot.n, lo, hi, params.config)
-        for i in sorted(broken):
-            dist.remove_cable(i)
-        return dist
-
     def _on_set(self, params: list) -> SetParametersResult:
         """Validate only; no side effects (rclpy applies the values after this)."""
         merged = dict(self._values)
-        for p in params:
-            spec = self._specs.get(p.name)
-            if spec is None:
-                continue
-            reason = check_value(spec, p.value)
-            if reason:
-                return SetParametersResult(successful=False, reason=reason)
-            merged[p.name] = p.value
-        if merged["f_min"] >= merged["f_max"]:
-            return SetParametersResult(
-                successful=False,
-                reason=f"f_min ({merged['f_min']} N) must be < f_max ({merged['f_max']} N)",
-            )
-        if len(merged["goal_pose"]) != self.robot.pose_size:
-            return SetParametersResult(
-                successful=False,
-                reason=f"goal_pose needs {self.robot.pose_size} entries for robot "
-                f"{self.robot.name} (dof {self.robot.dof}), got {len(merged['goal_pose'])}",
-            )
-        try:
-            new = ForceParams.from_values(merged)
-            self._make_distributor(new, set())
-        except (CdprError, ValueError) as err:
-            return SetParametersResult(successful=False, reason=str(err))
-        return SetParametersResult(successful=True)
+        merged.update({p.name: p.value for p in params if p.name in self._specs})
+        reason = check_values(merged, self.robot, self._specs)
+        return SetParametersResult(successful=reason is None, reason=reason or "")
 
     def _post_set(self, params: list) -> None:
         """Build the new snapshot off the real-time path; the tick swaps it in."""
@@ -199,38 +206,18 @@ class ForceNode(Node):
                 self._values[p.name] = p.value
         new = ForceParams.from_values(self._values)
         gen = self._pending.generation + 1
-        self._pending = _Snapshot(new, self._make_distributor(new, set(self._broken)), gen)
+        self._pending = _Snapshot(new, make_distributor(self.robot, new, set(self._broken)), gen)
         if self._timer is not None:
             self._timer.timer_period_ns = round(1e9 / new.control_rate)
 
     # ---- subscriptions ----------------------------------------------------------------
     def _on_state(self, msg: PlatformState) -> None:
-        rob = self.robot
         try:
-            if msg.dof != rob.dof or len(msg.cable_intact) not in (0, rob.m):
-                raise CdprError(
-                    f"state of a dof-{msg.dof} robot with {len(msg.cable_intact)} "
-                    f"cables; this node runs {rob.name} (dof {rob.dof}, m {rob.m})"
-                )
-            pos, lin = msg.pose.position, msg.twist.linear
-            if rob.dof == 2:
-                x = np.array([pos.x, pos.y])
-                xd = np.array([lin.x, lin.y])
-            elif rob.dof == 3:
-                x = np.array([pos.x, pos.y, msg.rpy[2]])
-                xd = np.array([lin.x, lin.y, msg.rpy_rate[2]])
-            else:
-                x = np.array([pos.x, pos.y, pos.z, *msg.rpy])
-                xd = np.array([lin.x, lin.y, lin.z, *msg.rpy_rate])
-            if x.shape != (rob.pose_size,) or xd.shape != (rob.pose_size,):
-                raise CdprError("state rpy/rpy_rate have the wrong length")
-            if not (np.all(np.isfinite(x)) and np.all(np.isfinite(xd))):
-                raise CdprError("state contains NaN or Inf")
-        except (CdprError, IndexError) as err:
+            x, xd = pose_from_state(msg, self.robot)
+        except CdprError as err:
             self._warn(f"dropped platform state: {err}")
             return
-        intact = tuple(msg.cable_intact)
-        self.latest_state = (x, xd, msg.header.stamp, time.monotonic(), intact)
+        self.latest_state = (x, xd, msg.header.stamp, time.monotonic(), tuple(msg.cable_intact))
 
     def _on_break(self, msg: CableBreak) -> None:
         if msg.cable_index >= self.robot.m:

@@ -6,11 +6,13 @@ Plain Python: the ROS adapter (node.py) turns the table into declared parameters
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .distribution import DistributorConfig, FeasibleMethod, Method
+from .distribution import DistributorConfig, FeasibleMethod, ForceDistributor, Method
+from .robot import RobotModel
 from .wrench import FieldGains
 
 __all__ = ["FEASIBLE_METHODS", "FORCE_PARAMS", "LOOP_MODES", "METHODS", "ForceParams"]
@@ -56,6 +58,28 @@ class ForceParams:
             f_min=float(v["f_min"]),
             f_max=float(v["f_max"]),
         )
+
+
+def robot_defaults(robot: RobotModel) -> dict[str, Any]:
+    """Parameter defaults only the robot knows: its force limits and workspace centre."""
+    goal = np.zeros(robot.pose_size)
+    if robot.workspace is not None:
+        goal[: robot.workspace.shape[0]] = robot.workspace.mean(axis=1)
+    return {
+        "f_min": float(robot.f_min.min()),
+        "f_max": float(robot.f_max.max()),
+        "goal_pose": goal.tolist(),
+    }
+
+
+def make_distributor(robot: RobotModel, params: ForceParams, removed: set[int]) -> ForceDistributor:
+    """The distributor the force node runs for these parameters, with cables removed."""
+    dist = ForceDistributor(
+        robot.n, np.full(robot.m, params.f_min), np.full(robot.m, params.f_max), params.config
+    )
+    for i in sorted(removed):
+        dist.remove_cable(i)
+    return dist
 
 
 def _spec():  # built lazily so the maths package does not import rclpy at import time

@@ -59,7 +59,9 @@ from numpy.typing import NDArray
 from cdpr_force_node.controller import controller_step, safe_hold
 from cdpr_force_node.distribution import DistributionResult, ForceDistributor, Producer
 from cdpr_force_node.errors import CdprError, ConfigError
-from cdpr_force_node.params import FORCE_PARAMS, ForceParams
+from cdpr_force_node.node import check_values as node_check_values
+from cdpr_force_node.node import pose_from_state as node_pose_from_state
+from cdpr_force_node.params import FORCE_PARAMS, ForceParams, make_distributor, robot_defaults
 from cdpr_force_node.robot import RobotModel, load_robot, resolve_robot_file
 from cdpr_tools import topics
 from cdpr_tools.bag import BagError, BagReader, BagWriter
@@ -137,42 +139,16 @@ def _ns(stamp: Any) -> int:
 
 
 def pose_from_state(msg: Any, robot: RobotModel) -> tuple[FloatArray, FloatArray] | None:
-    """(x, x_dot) of a PlatformState exactly as the force node reads it, or None if it would
-    drop the message (mirror of ForceNode._on_state)."""
-    if msg.dof != robot.dof or len(msg.cable_intact) not in (0, robot.m):
-        return None
-    pos, lin = msg.pose.position, msg.twist.linear
+    """(x, x_dot) of a PlatformState exactly as the force node reads it, or None where the
+    node would drop the message."""
     try:
-        if robot.dof == 2:
-            x, xd = np.array([pos.x, pos.y]), np.array([lin.x, lin.y])
-        elif robot.dof == 3:
-            x = np.array([pos.x, pos.y, msg.rpy[2]])
-            xd = np.array([lin.x, lin.y, msg.rpy_rate[2]])
-        else:
-            x = np.array([pos.x, pos.y, pos.z, *msg.rpy])
-            xd = np.array([lin.x, lin.y, lin.z, *msg.rpy_rate])
-    except IndexError:
+        return node_pose_from_state(msg, robot)
+    except CdprError:
         return None
-    if x.shape != (robot.pose_size,) or xd.shape != (robot.pose_size,):
-        return None
-    if not (np.all(np.isfinite(x)) and np.all(np.isfinite(xd))):
-        return None
-    return x, xd
 
 
 def _specs() -> dict[str, Any]:
     return {s.name: s for s in FORCE_PARAMS()}
-
-
-def _robot_defaults(robot: RobotModel) -> dict[str, Any]:
-    goal = np.zeros(robot.pose_size)
-    if robot.workspace is not None:
-        goal[: robot.workspace.shape[0]] = robot.workspace.mean(axis=1)
-    return {
-        "f_min": float(robot.f_min.min()),
-        "f_max": float(robot.f_max.max()),
-        "goal_pose": goal.tolist(),
-    }
 
 
 def _node_section(data: Any, node: str) -> dict[str, Any]:
@@ -234,7 +210,7 @@ def load_recording(
     robot = load_robot(resolve_robot_file(str(start.get("robot_file", ""))))
     specs = _specs()
     initial = {s.name: s.default for s in specs.values()}
-    initial.update(_robot_defaults(robot))
+    initial.update(robot_defaults(robot))
     initial.update({k: v for k, v in start.items() if k in specs})
 
     cycles: list[Cycle] = []
@@ -370,36 +346,10 @@ def check_values(values: Mapping[str, Any], robot: RobotModel) -> ForceParams:
 
     Raises ConfigError with the node's reason (mirror of ForceNode._on_set).
     """
-    from cdpr_tools.ros_params import check_value
-
-    specs = _specs()
-    for name, value in values.items():
-        if name in specs:
-            reason = check_value(specs[name], value)
-            if reason:
-                raise ConfigError(reason)
-    if values["f_min"] >= values["f_max"]:
-        raise ConfigError(f"f_min ({values['f_min']} N) must be < f_max ({values['f_max']} N)")
-    if len(values["goal_pose"]) != robot.pose_size:
-        raise ConfigError(
-            f"goal_pose needs {robot.pose_size} entries for robot {robot.name}, "
-            f"got {len(values['goal_pose'])}"
-        )
-    params = ForceParams.from_values(dict(values))
-    _make_distributor(robot, params, set())
-    return params
-
-
-def _make_distributor(
-    robot: RobotModel, params: ForceParams, removed: set[int]
-) -> ForceDistributor:
-    """A fresh distributor as the node builds it (limits from the parameters, breaks removed)."""
-    dist = ForceDistributor(
-        robot.n, np.full(robot.m, params.f_min), np.full(robot.m, params.f_max), params.config
-    )
-    for i in sorted(removed):
-        dist.remove_cable(i)
-    return dist
+    reason = node_check_values(dict(values), robot, _specs())
+    if reason:
+        raise ConfigError(reason)
+    return ForceParams.from_values(dict(values))
 
 
 # ------------------------------------------------------------------------------ evaluation
@@ -517,7 +467,7 @@ def reevaluate(
     switch: list[int | None] = [None] * len(rec.changes)
     forced = [False] * len(rec.changes)
     g = 0  # generation of the distributor in use
-    dist = _make_distributor(robot, params[0], set(removal[0]) if removal else set())
+    dist = make_distributor(robot, params[0], set(removal[0]) if removal else set())
     t_start = time.perf_counter()
     for k, c in enumerate(cycles):
         kind = "held" if c.held else ("computed" if c.state_ns in rec.states else "no_state")
@@ -536,7 +486,7 @@ def reevaluate(
         else:
             gd, gg = int(schedule.dist_gen[k]), int(schedule.gains_gen[k])
             if schedule.fresh[k]:
-                dist, g = _make_distributor(robot, params[gd], set(removed)), gd
+                dist, g = make_distributor(robot, params[gd], set(removed)), gd
         g_gain[k], g_dist[k] = gg, g
         if kind == "no_state":
             continue
@@ -563,7 +513,7 @@ def _align(rec, params, g, due, dist, k, kind, removed, switch, forced, tol, max
             switch[j], forced[j] = k, forced_switch
 
     for h in range(due, g, -1):  # newest first: a tie goes to the new parameters
-        cand = _make_distributor(robot, params[h], set(removed))
+        cand = make_distributor(robot, params[h], set(removed))
         done = _step(rec, cand, params[h], k, kind)
         if _matches(*done, c, tol):
             take(h)
@@ -573,7 +523,7 @@ def _align(rec, params, g, due, dist, k, kind, removed, switch, forced, tol, max
         return g, g, dist, False, done
     # the node's swap race: new distributor with the old gains, or the reverse (the old
     # distributor has been stepped once already: exact unless its slack QP is in use)
-    cand = _make_distributor(robot, params[due], set(removed))
+    cand = make_distributor(robot, params[due], set(removed))
     mixed = _step(rec, cand, params[g], k, kind)
     if _matches(*mixed, c, tol):
         take(due)
@@ -583,7 +533,7 @@ def _align(rec, params, g, due, dist, k, kind, removed, switch, forced, tol, max
         return g, due, dist, False, mixed
     if (c.stamp_ns - rec.changes[g].stamp_ns) * 1e-9 > max_delay_s:
         take(due, True)
-        cand = _make_distributor(robot, params[due], set(removed))
+        cand = make_distributor(robot, params[due], set(removed))
         return due, due, cand, True, _step(rec, cand, params[due], k, kind)
     return g, g, dist, False, done
 
@@ -632,7 +582,7 @@ def _spikes(
             out.append(item)
             continue
         c, prev = rec.cycles[k], int(before[-1])
-        old = _make_distributor(rec.robot, params[j], set(removal[k]))
+        old = make_distributor(rec.robot, params[j], set(removal[k]))
         old_res, _ = _step(rec, old, params[j], k, "computed")
         item.update(
             t_s=(c.state_ns - rec.t0_ns) * 1e-9,

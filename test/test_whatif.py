@@ -9,8 +9,6 @@ recorder over localhost DDS, parameters changed mid-run through ParamClient and 
 
 from __future__ import annotations
 
-import contextlib
-import fcntl
 import os
 import re
 import subprocess
@@ -41,7 +39,7 @@ from cdpr_sim_node.node import fill_state_msg
 from cdpr_tools import topics
 from cdpr_tools.bag import BagReader, BagWriter
 from cdpr_tools.param_tool import ParamClient, parse_value
-from cdpr_tools.procs import ROOT, NodeProcess, ros_env
+from cdpr_tools.procs import ROOT, NodeProcess, reserve_domain, ros_env
 from cdpr_tools.whatif import (
     WhatIfError,
     format_summary,
@@ -285,26 +283,9 @@ def test_bag_without_recorded_parameters_needs_initial_params(tmp_path) -> None:
 
 
 # ------------------------------------------------------------------------------ live DDS
-@contextlib.contextmanager
-def _domain() -> Iterator[int]:
-    """A domain of 101..140 held with the conftest flock scheme for the module."""
-    lock_dir = Path("/tmp/cdpr_ros_domains")
-    lock_dir.mkdir(exist_ok=True)
-    for i in range(40):
-        domain = 101 + (os.getpid() + i) % 40
-        fd = os.open(lock_dir / f"{domain}.lock", os.O_CREAT | os.O_RDWR, 0o666)
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            os.close(fd)
-            continue
-        try:
-            yield domain
-        finally:
-            fcntl.flock(fd, fcntl.LOCK_UN)
-            os.close(fd)
-        return
-    pytest.skip("no free ROS domain in 101..140")
+def _domain():
+    """A domain of 101..140 held for the module (procs.reserve_domain)."""
+    return reserve_domain(range(101, 141), os.getpid())
 
 
 def _wait_for(pred, timeout: float, what: str, step: float = 0.05) -> None:
@@ -322,6 +303,8 @@ def live(tmp_path_factory) -> Iterator[dict]:
     ros_args = ["--ros-args", "--params-file", str(PARAMS)]
     procs: list[NodeProcess] = []
     with _domain() as domain:
+        if domain is None:
+            pytest.skip("no free ROS domain in 101..140")
         old_env = {k: os.environ.get(k) for k in ("ROS_AUTOMATIC_DISCOVERY_RANGE",)}
         os.environ["ROS_AUTOMATIC_DISCOVERY_RANGE"] = "LOCALHOST"
         ctx = rclpy.Context()
