@@ -184,6 +184,15 @@ class ForceNode(Node):
             # The loop thread must get the GIL back quickly after each sleep: the default
             # 5 ms switch interval would make a 500 us period wait for the executor thread.
             sys.setswitchinterval(1e-4)
+            prio = int(self.get_parameter("fifo_priority").value)
+            if prio > 1:
+                # The executor thread holds the GIL while it takes a state: left at normal
+                # priority, any other process could preempt it and stall the real-time loop
+                # thread waiting for the GIL (priority inversion). One level below the loop.
+                try:
+                    os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio - 1))
+                except (OSError, AttributeError):
+                    pass  # the loop thread reports it
             self._thread.start()
 
     def stop(self) -> None:
