@@ -229,6 +229,19 @@ PARAMS: tuple[ParamSpec, ...] = (
         read_only=True,
     ),
     ParamSpec(
+        "lockstep_timeout",
+        "double",
+        0.0,
+        "Lockstep with the controller: after publishing a state, wait up to this long for "
+        "the setpoint computed from it before the next step (as Gazebo/PX4 SITL lockstep; "
+        "the sim then runs at most real time and a late controller cannot destabilise it) "
+        "[s]; 0 = free-running real time",
+        unit="",
+        low=0.0,
+        high=10.0,
+        read_only=True,
+    ),
+    ParamSpec(
         "fifo_priority",
         "int",
         0,
@@ -267,6 +280,7 @@ class Params:
     hold_timeout: float
     hold_until_first_setpoint: bool
     wait_for_subscribers: int
+    lockstep_timeout: float
     fifo_priority: int
     frame_id: str
 
@@ -368,6 +382,9 @@ class SimNode(Node):
         self._break_fired = False
         self.step = 0
         self.finished = threading.Event()
+        self._answered = threading.Event()  # lockstep: a setpoint for the latest state came
+        self._awaited_stamp_ns = 0
+        self._lockstep_misses = 0
         self.failed = False
         self._stop = threading.Event()
         self._lateness = np.zeros(_RING_MASK + 1)  # ring buffer of wake-up lateness [s]
@@ -439,6 +456,9 @@ class SimNode(Node):
         ):
             return  # controller without state yet, or a listener not matched: keep holding
         self.latest_command = f
+        # Lockstep: the answer to the latest state is in; the stepping thread may go on.
+        if msg.state_stamp.sec * 1_000_000_000 + msg.state_stamp.nanosec >= self._awaited_stamp_ns:
+            self._answered.set()
 
     def _on_request_break(self, msg: UInt16) -> None:
         if not 0 <= msg.data < self.robot.m:
@@ -505,6 +525,10 @@ class SimNode(Node):
                 remaining = deadline - time.monotonic_ns()
                 if remaining > 0:
                     time.sleep(remaining * 1e-9)
+                if p.lockstep_timeout > 0.0 and self.latest_command is not None:
+                    if not self._answered.wait(p.lockstep_timeout):
+                        self._lockstep_misses += 1
+                    anchor, anchor_step = time.monotonic_ns(), self.step  # wall time paused
         except Exception as err:  # a bug: report it and let main() exit non-zero
             self.failed = True
             self.get_logger().fatal(f"stepping thread died at step {self.step}: {err!r}")
@@ -558,13 +582,19 @@ class SimNode(Node):
 
     def _publish_state(self, stamp_ns: int) -> None:
         """Fill the preallocated message from latest_state and publish (1 kHz thread)."""
+        self._answered.clear()
+        self._awaited_stamp_ns = stamp_ns
         fill_state_msg(self._state_msg, self.robot, self.latest_state, self.step, stamp_ns)
         self._pub_state.publish(self._state_msg)
 
     def timing_stats(self) -> dict[str, float]:
         """Lateness of the step wake-ups behind their deadlines, last 65536 steps [s]."""
         late = np.clip(self._lateness[: min(self.step, _RING_MASK + 1)], 0.0, None)
-        stats = {"steps": float(self.step), "reanchors": float(self._reanchors)}
+        stats = {
+            "steps": float(self.step),
+            "reanchors": float(self._reanchors),
+            "lockstep_misses": float(self._lockstep_misses),
+        }
         if late.size:
             stats |= {
                 "late_p50": float(np.percentile(late, 50)),
@@ -649,12 +679,13 @@ def main(args: list[str] | None = None) -> int:
             stats = node.timing_stats()
             node.get_logger().info(
                 "stopped after {:.0f} steps; wake-up lateness p50 {:.0f} us, p99 {:.0f} us, "
-                "max {:.0f} us, {:.0f} re-anchors".format(
+                "max {:.0f} us, {:.0f} re-anchors, {:.0f} lockstep timeouts".format(
                     stats["steps"],
                     stats.get("late_p50", 0.0) * 1e6,
                     stats.get("late_p99", 0.0) * 1e6,
                     stats.get("late_max", 0.0) * 1e6,
                     stats.get("reanchors", 0.0),
+                    stats.get("lockstep_misses", 0.0),
                 )
             )
             code = code or int(node.failed)

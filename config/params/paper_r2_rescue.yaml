@@ -14,6 +14,7 @@ cdpr_sim_node:
     hold_until_first_setpoint: true
     wait_for_subscribers: 2          # force node + recorder matched before the motion starts
     fifo_priority: 0                 # 30: real-time stepping thread (no gain measured here)
+    lockstep_timeout: 0.02           # s: wait for the controller's answer to each state
 
 cdpr_force_node:
   ros__parameters:
