@@ -69,7 +69,7 @@ def run_demo(
         fp["goal_pose"],
         fp["f_min"],
         fp["f_max"],
-        title=f"r = 2 rescue, p = {fp['p']:g} ({bag.name})",
+        title=f"{fp['robot_file']} rescue, {fp['method']}, p = {fp['p']:g} ({bag.name})",
     )
     summary["bag"], summary["plot"], summary["counts"] = str(bag), str(png), run.counts
     return bag, summary

@@ -11,11 +11,13 @@ cdpr_sim_node:
     hold_timeout: 60.0               # s
     hold_until_first_setpoint: true
     wait_for_subscribers: 2          # force node + recorder matched before the motion starts
+    lockstep_timeout: 0.02           # s: wait for the controller's answer to each state
 
 cdpr_force_node:
   ros__parameters:
     robot_file: paper_r1_frame
     control_rate: 2000.0             # Hz
+    fifo_priority: 40                # real-time loop thread where allowed
     method: auto
     feasible_method: puncture
     p: 20.0
