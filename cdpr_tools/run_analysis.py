@@ -170,7 +170,11 @@ def summarize(
         "period_p99_us": float(np.percentile(periods, 99) * 1e6) if periods.size else float("nan"),
         "late_cycles": int(np.sum(periods > 1.5 * np.median(periods))) if periods.size else 0,
         "setpoints": len(run.set_stamp_ns),
-        "compute_median_us": float(np.median(run.compute_time) * 1e6),
+        # Each state's forces are computed once; the cycles that reuse them cost ~nothing.
+        "compute_median_us": float(
+            np.median(run.compute_time[np.unique(run.state_ns_of_setpoint, return_index=True)[1]])
+            * 1e6
+        ),
     }
 
 
@@ -187,7 +191,7 @@ def format_summary(s: dict) -> str:
         f"{s['broken_cable_forces_zero']})",
         f"control rate      : {s['rate_hz']:.1f} Hz, period p99 {s['period_p99_us']:.0f} us, "
         f"late cycles {s['late_cycles']} of {s['setpoints']}",
-        f"compute per cycle : {s['compute_median_us']:.1f} us (median)",
+        f"compute per state : {s['compute_median_us']:.1f} us (median, cycles that computed)",
         "method switches   :",
     ]
     lines += [f"  {t:7.3f} s  {a} -> {b}" for t, a, b in s["switches"]] or ["  none"]
