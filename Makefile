@@ -33,6 +33,7 @@ FIG = --fig-dir docs/figures
 
 results: setup
 	@$(SC) sweep config/scenarios/r1_rescue.yaml $(FIG) --quiet
+	@$(SC) run config/scenarios/r1_rescue.yaml $(FIG) --plot-until 1.5
 	@$(SC) run config/scenarios/r2_rescue.yaml $(FIG) --plot-until 1.5
 	@$(SC) run config/scenarios/r2_rescue_qp.yaml $(FIG) --plot-until 1.5
 	@$(SC) run config/scenarios/r1_before_r0.yaml $(FIG) --plot-until 1.5
@@ -40,6 +41,7 @@ results: setup
 	@$(SC) workspace config/scenarios/r1_rescue.yaml config/scenarios/r2_rescue.yaml \
 		config/scenarios/ipanema1_rescue.yaml $(FIG)
 	@$(SC) timing config/scenarios/r1_rescue.yaml --p 8 $(FIG) --quiet
+	@$(SC) timing config/scenarios/r2_rescue.yaml $(FIG) --quiet
 
 clean:
 	rm -rf build install log .pytest_cache

@@ -4,13 +4,15 @@
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 from numpy.typing import NDArray
 
 from .closed_form import improved_closed_form
 from .solution_space import GramFactor, min_norm_forces
 
-__all__ = ["feasible_segment_r1", "puncture_from_factor", "puncture_parameter"]
+__all__ = ["kernel_vector_r1", "puncture_from_factor", "puncture_parameter", "puncture_r1"]
 
 FloatArray = NDArray[np.float64]
 
@@ -34,34 +36,49 @@ def puncture_parameter(
     return min(s, 1.0)
 
 
-def feasible_segment_r1(
-    AT: FloatArray,
-    f0: FloatArray,
-    f_min: FloatArray,
-    f_max: FloatArray,
-    fac: GramFactor,
-    tol: float = 1e-9,
-) -> FloatArray | None:
-    """For r = 1, the exact feasible set: S is the line f0 + lambda h, and the box cuts it
-    to the interval [lambda_lo, lambda_hi] (eq. 9). Returns its midpoint, or None if empty.
+def kernel_vector_r1(AT: FloatArray) -> FloatArray:
+    """The kernel h of A^T for m = n + 1 (eqs. 6-7, r = 1), unnormalised.
 
-    h comes from the kernel projector I - A^{+T} A^T, so the cycle's one factorisation
-    serves here too. The improved closed form can miss feasible r = 1 wrenches (it fixes
-    the most violated cable, not necessarily the binding one); this cannot.
+    h_i = (-1)^i det(A^T without column i) (Cramer / cofactor expansion), so A^T h = 0;
+    one batched n x n determinant call instead of a projector.
     """
-    P = np.eye(AT.shape[1]) - AT.T @ (fac.G_pinv @ AT)
-    h = P[:, int(np.argmax(np.einsum("ij,ij->j", P, P)))]
-    h = h / np.sqrt(h @ h)
-    f_tol = tol * float(np.max(f_max))
-    moving = np.abs(h) > 1e-12
-    if np.any(~moving & ((f0 < f_min - f_tol) | (f0 > f_max + f_tol))):
+    idx, signs = _minor_index(AT.shape[1])
+    return signs * np.linalg.det(AT[:, idx].transpose(1, 0, 2))
+
+
+@functools.cache
+def _minor_index(m: int) -> tuple[NDArray[np.intp], FloatArray]:
+    idx = np.array([[j for j in range(m) if j != i] for i in range(m)])
+    return idx, (-1.0) ** np.arange(m)
+
+
+def puncture_r1(
+    AT: FloatArray, f0: FloatArray, f_min: FloatArray, f_max: FloatArray, tol: float = 1e-9
+) -> FloatArray | None:
+    """Puncture result for r = 1, exactly: S is the line f0 + lambda h, the box cuts it to
+    [lambda_lo, lambda_hi] (eq. 9), and the point of that interval closest to f0
+    (lambda = 0, f0 is orthogonal to h) is where the segment from f0 to any inner point
+    enters the box. Returns None when the interval is empty. Equals the minimum-norm
+    feasible forces; the improved closed form, which can miss feasible r = 1 wrenches (it
+    fixes the most violated cable, not necessarily the binding one), is not needed.
+    """
+    h = kernel_vector_r1(AT)
+    f_tol = tol * float(f_max.max())
+    h_abs = np.abs(h)
+    moving = h_abs > 1e-12 * float(h_abs.max())
+    if moving.all():
+        a, b = (f_min - f0) / h, (f_max - f0) / h
+    else:  # cables that S does not move must already be within their bounds
+        fixed = ~moving
+        if ((f0[fixed] < f_min[fixed] - f_tol) | (f0[fixed] > f_max[fixed] + f_tol)).any():
+            return None
+        hm, f0m = h[moving], f0[moving]
+        a, b = (f_min[moving] - f0m) / hm, (f_max[moving] - f0m) / hm
+    lam_lo, lam_hi = float(np.minimum(a, b).max()), float(np.maximum(a, b).min())
+    if lam_lo > lam_hi + f_tol / float(h_abs.max()):
         return None
-    a = (f_min[moving] - f0[moving]) / h[moving]
-    b = (f_max[moving] - f0[moving]) / h[moving]
-    lam_lo, lam_hi = float(np.max(np.minimum(a, b))), float(np.min(np.maximum(a, b)))
-    if lam_lo > lam_hi + f_tol:
-        return None
-    return np.clip(f0 + 0.5 * (lam_lo + lam_hi) * h, f_min, f_max)
+    lam = min(max(0.0, lam_lo), lam_hi)
+    return (f0 + lam * h).clip(f_min, f_max)
 
 
 def puncture_from_factor(
@@ -75,8 +92,8 @@ def puncture_from_factor(
     """Puncture method on a precomputed Gram factor.
 
     1. f0 = -A^{+T} w (eq. 5); if it is in the box, return it.
-    2. Otherwise take the improved closed form f_in as inner point (for r = 1 the exact
-       feasible segment, where the closed form can miss; None: infeasible).
+    2. Otherwise take the improved closed form f_in as inner point (None: infeasible);
+       for r = 1 the entry point is computed exactly on the line S (puncture_r1).
     3. Return f0 + s* (f_in - f0): the point where the segment from f0 enters the box,
        i.e. the feasible point of that segment with the lowest forces.
 
@@ -91,13 +108,9 @@ def puncture_from_factor(
     r = AT.shape[1] - AT.shape[0]
     if r == 0:  # S is the single point f0, and it is outside the box
         return None
-    # r = 1: the exact segment is cheaper than the closed form and never misses; any inner
-    # point on the line gives the same entry point.
-    f_in = (
-        feasible_segment_r1(AT, f0, f_min, f_max, fac, tol)
-        if r == 1
-        else improved_closed_form(AT, w, f_min, f_max, fac, tol)
-    )
+    if r == 1:  # the entry point is known in closed form on the line S
+        return puncture_r1(AT, f0, f_min, f_max, tol)
+    f_in = improved_closed_form(AT, w, f_min, f_max, fac, tol)
     if f_in is None:
         return None
     s = puncture_parameter(f0, f_in, f_min, f_max)

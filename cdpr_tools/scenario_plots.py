@@ -169,7 +169,10 @@ def plot_timing(
     ax.set_yscale("log")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("compute time per cycle [us]")
-    ax.set_title(f"{res.scenario.name}, p = {res.scenario.p:g}: distributor.compute", fontsize=9)
+    ax.set_title(
+        f"{res.scenario.name}, p = {res.scenario.p:g}: controller_step (A^T, w, distribution)",
+        fontsize=9,
+    )
     ax.legend(fontsize=7, markerscale=4)
     ax.grid(alpha=0.3, which="both")
     return _save(fig, path)
