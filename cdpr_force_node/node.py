@@ -21,6 +21,7 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
 from rclpy._rclpy_pybind11 import RCLError
+from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
@@ -122,11 +123,9 @@ class ForceNode(Node):
                 overrides=robot_defaults(self.robot),
             )
         )
-        if values["goal_pose"] and len(values["goal_pose"]) != self.robot.pose_size:
-            raise CdprError(
-                f"goal_pose has {len(values['goal_pose'])} entries, robot "
-                f"{self.robot.name} needs {self.robot.pose_size}"
-            )
+        reason = check_values(values, self.robot, self._specs)
+        if reason:  # a bad --params-file: refuse to start, naming the parameter
+            raise CdprError(reason)
         self._values = values
         params = ForceParams.from_values(values)
         # Parameters and the distributor built for them travel together as one immutable
@@ -392,11 +391,16 @@ class ForceNode(Node):
         st.window_start, st.window_cycles, st.compute_sum, st.max_period = now, 0, 0.0, 0.0
 
 
-def main(args: list[str] | None = None) -> None:
+def main(args: list[str] | None = None) -> int:
     rclpy.init(args=args)
     node = None
+    code = 0
     try:
-        node = ForceNode()
+        try:
+            node = ForceNode()
+        except (CdprError, ParameterException) as err:  # bad robot file or params file
+            rclpy.logging.get_logger("cdpr_force_node").fatal(f"bad configuration: {err}")
+            return 2
         if node.get_parameter("executor").value == "events":
             from rclpy.experimental import EventsExecutor
 
@@ -415,7 +419,8 @@ def main(args: list[str] | None = None) -> None:
             node.stop()
             node.destroy_node()
         rclpy.try_shutdown()
+    return code
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

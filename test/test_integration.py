@@ -154,3 +154,19 @@ def test_bad_messages_and_parameters_are_answered_and_nodes_keep_running(ros_dom
         rclpy.shutdown(context=ctx)
         for p in (sim, force):
             p.stop()
+
+
+@pytest.mark.parametrize(
+    ("args", "reason"),
+    [
+        (["-p", "f_min:=200.0"], "f_min (200.0 N) must be < f_max"),
+        (["-p", "robot_file:=no_such_robot"], "cannot read robot file"),
+        (["-p", "goal_pose:=[0.5]"], "goal_pose needs 2 entries"),
+    ],
+)
+def test_force_node_refuses_a_bad_configuration(ros_domain, tmp_path, args, reason):
+    proc = NodeProcess("force_node", ["--ros-args", *args], ros_domain, tmp_path)
+    code = proc.wait(30.0)
+    proc.stop()
+    assert code == 2, proc.log()
+    assert reason in proc.log()
