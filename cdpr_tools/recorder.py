@@ -261,18 +261,16 @@ class Recorder(Node):
         Each wait is bounded by ``opts.param_timeout``; messages keep being recorded meanwhile
         because this spins the recorder's own executor.
         """
-        present = {(ns.rstrip("/") + "/" + n) for n, ns in self.get_node_names_and_namespaces()}
         params: dict[str, Any] = {}
         notes: list[str] = []
         for target in self.opts.param_nodes:
             target = target if target.startswith("/") else "/" + target
-            if target not in present:
-                notes.append(f"{target}: not running")
-                continue
+            # Ask the service even if the node name is not in the graph yet: node names
+            # arrive later than service endpoints, and the wait is bounded anyway.
             try:
                 params[target] = self._query_node(executor, target)
             except TimeoutError as err:
-                notes.append(f"{target}: {err}")
+                notes.append(f"{target}: not running ({err})")
         return params, notes
 
     def _call(self, executor: Any, client: Any, request: Any, what: str) -> Any:
