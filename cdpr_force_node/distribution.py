@@ -325,6 +325,11 @@ class ForceDistributor:
         self._d_tol_sq = (cfg.d_tol * float(self._hi.max())) ** 2
         ft = 0.5 * (self._lo + self._hi) if cfg.f_target is None else np.asarray(cfg.f_target)
         self._f_target_a = ft[idx]
+        self._feasible_producer = (
+            Producer.PUNCTURE
+            if cfg.feasible_method is FeasibleMethod.PUNCTURE
+            else Producer.IMPROVED_CLOSED_FORM
+        )
         self._qp: SlackQP | None = None
         if cfg.method in (Method.SLACK_QP, Method.AUTO_QP) and idx.size:
             d1 = _weights(cfg.D1, self.n, "D1")
@@ -352,31 +357,33 @@ class ForceDistributor:
         A = AT if self._all_active else AT[:, self._idx]
         fac = gram_factor(A)
         cfg = self.config
-        f, producer, met, status = None, Producer.NEAREST_CORNER, False, "outside WFW"
-        if cfg.method in (Method.AUTO, Method.AUTO_QP):
-            f = self._feasible(A, w, fac)
-            if f is not None:
-                met, status = True, "ok"
-                producer = (
-                    Producer.PUNCTURE
-                    if cfg.feasible_method is FeasibleMethod.PUNCTURE
-                    else Producer.IMPROVED_CLOSED_FORM
-                )
-            elif fac.rank < self.n:
+        f = self._feasible(A, w, fac) if cfg.method in (Method.AUTO, Method.AUTO_QP) else None
+        if f is not None:
+            producer, met, status = self._feasible_producer, True, "ok"
+        else:
+            met = False
+            status = "outside WFW"
+            if fac.rank < self.n:
                 status = "singular pose" if self._idx.size >= self.n else "fewer cables than DOF"
-        if f is None:
-            if self._qp is not None and cfg.method in (Method.SLACK_QP, Method.AUTO_QP):
-                qp = self._qp.solve(A, w, self._lo_a, self._hi_a, self._f_target_a)
-                if qp.converged:
-                    f, producer = qp.f, Producer.SLACK_QP
-                    status = qp.status if cfg.method is Method.SLACK_QP else status
-                else:  # never command an unconverged iterate: bounded fallback
-                    status = f"slack QP failed ({qp.status}): nearest corner"
-            if f is None:
-                f = self._nearest_corner(A, w, fac)
+            f, producer, status = self._outside(A, w, fac, status)
         forces[self._idx] = f
         residual = A @ f + w
         return DistributionResult(forces, producer, met, residual, status, fac.rank)
+
+    def _outside(
+        self, A: FloatArray, w: FloatArray, fac: GramFactor, status: str
+    ) -> tuple[FloatArray, Producer, str]:
+        """Bounded forces when no feasible ones were found (or none were asked for).
+
+        # called from the 2 kHz tick
+        """
+        method = self.config.method
+        if self._qp is not None and method in (Method.SLACK_QP, Method.AUTO_QP):
+            qp = self._qp.solve(A, w, self._lo_a, self._hi_a, self._f_target_a)
+            if qp.converged:
+                return qp.f, Producer.SLACK_QP, qp.status if method is Method.SLACK_QP else status
+            status = f"slack QP failed ({qp.status}): nearest corner"  # never command it
+        return self._nearest_corner(A, w, fac), Producer.NEAREST_CORNER, status
 
     def feasible_forces(self, AT: FloatArray, w: FloatArray) -> FloatArray | None:
         """The feasible method alone on the active cables (None: it finds nothing).
