@@ -170,3 +170,43 @@ def test_force_node_refuses_a_bad_configuration(ros_domain, tmp_path, args, reas
     proc.stop()
     assert code == 2, proc.log()
     assert reason in proc.log()
+
+
+def test_stale_state_holds_minimum_tensions_and_reports_it(ros_domain, tmp_path):
+    """States stop arriving: within stale_timeout the node holds f_min and says so."""
+    args = ["--ros-args", "--params-file", str(PARAMS), "-p", "stale_timeout:=0.05"]
+    force = NodeProcess("force_node", args, ros_domain, tmp_path)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = Node("itest_stale", context=ctx)
+    try:
+        got: list[WinchSetpoint] = []
+        diags: list = []
+        node.create_subscription(
+            WinchSetpoint, topics.SETPOINT.name, got.append, topics.SETPOINT.qos
+        )
+        from diagnostic_msgs.msg import DiagnosticArray
+
+        node.create_subscription(
+            DiagnosticArray, topics.DIAGNOSTICS.name, diags.append, topics.DIAGNOSTICS.qos
+        )
+        pub = node.create_publisher(PlatformState, topics.STATE.name, topics.STATE.qos)
+        state = PlatformState(dof=2, cable_intact=[True] * 5)
+        state.pose.position.x, state.pose.position.y = 0.6, 0.6
+        deadline = time.monotonic() + 20.0
+        while not any(m.method == WinchSetpoint.METHOD_PUNCTURE for m in got):
+            assert time.monotonic() < deadline, force.log()[-2000:]
+            pub.publish(state)
+            _spin_for(node, 0.002)
+        got.clear()
+        _spin_for(node, 1.5)  # no more states
+        held = [m for m in got if m.method == WinchSetpoint.METHOD_SAFE_HOLD]
+        assert len(held) > 1000, len(held)
+        assert all(np.all(np.asarray(m.forces) == 5.0) for m in held)
+        assert got[-1].method == WinchSetpoint.METHOD_SAFE_HOLD
+        assert any("stale" in d.status[0].message for d in diags)
+        assert force.running()
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+        force.stop()
