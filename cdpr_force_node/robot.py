@@ -140,15 +140,20 @@ def resolve_robot_file(value: str) -> Path:
     return path
 
 
+def read_yaml(path: Path, kind: str) -> Any:
+    """The parsed YAML of ``path``; ConfigError naming the file if unreadable or invalid."""
+    try:
+        return yaml.safe_load(path.read_text())
+    except OSError as err:
+        raise ConfigError(f"{path}: cannot read {kind} file ({err.strerror})") from err
+    except yaml.YAMLError as err:
+        raise ConfigError(f"{path}: not valid YAML ({err})") from err
+
+
 def load_robot(path: str | Path) -> RobotModel:
     """Load and validate a robot YAML file; raise ConfigError naming the offending key."""
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as err:
-        raise ConfigError(f"{path}: cannot read robot file ({err.strerror})") from err
-    except yaml.YAMLError as err:
-        raise ConfigError(f"{path}: not valid YAML ({err})") from err
+    data = read_yaml(path, "robot")
     try:
         return robot_from_dict(data)
     except ConfigError as err:

@@ -13,7 +13,7 @@ from typing import NamedTuple
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["GramFactor", "gram_factor", "kernel_basis", "min_norm_forces", "pinv_rows"]
+__all__ = ["GramFactor", "gram_factor", "kernel_basis", "min_norm_forces"]
 
 FloatArray = NDArray[np.float64]
 
@@ -54,11 +54,6 @@ def gram_factor(AT: FloatArray, rank_tol: float = 1e-6) -> GramFactor:
     keep = lam > floor if lam_max > 0 else lam > math.inf
     Qk = Q[:, keep] / np.sqrt(lam[keep])
     return GramFactor(Qk @ Qk.T, int(keep.sum()), cond)
-
-
-def pinv_rows(AT: FloatArray, fac: GramFactor) -> FloatArray:
-    """A^{+T} = A (A^T A)^+, the m x n Moore-Penrose pseudo-inverse of A^T."""
-    return AT.T @ fac.G_pinv
 
 
 def min_norm_forces(AT: FloatArray, w: FloatArray, fac: GramFactor) -> FloatArray:

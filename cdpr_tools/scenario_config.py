@@ -37,12 +37,11 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-import yaml
 from numpy.typing import NDArray
 
 from cdpr_force_node.distribution import FeasibleMethod, Method
 from cdpr_force_node.errors import ConfigError
-from cdpr_force_node.robot import RobotModel, load_robot
+from cdpr_force_node.robot import RobotModel, load_robot, read_yaml
 from cdpr_force_node.wrench import FieldGains
 
 __all__ = [
@@ -142,12 +141,7 @@ class Scenario:
 def load_scenario(path: str | Path) -> Scenario:
     """Load and validate a scenario YAML file; raise ConfigError naming the offending key."""
     path = Path(path)
-    try:
-        data = yaml.safe_load(path.read_text())
-    except OSError as err:
-        raise ConfigError(f"{path}: cannot read scenario file ({err.strerror})") from err
-    except yaml.YAMLError as err:
-        raise ConfigError(f"{path}: not valid YAML ({err})") from err
+    data = read_yaml(path, "scenario")
     try:
         return scenario_from_dict(data, base_dir=path.parent, default_name=path.stem, source=path)
     except ConfigError as err:

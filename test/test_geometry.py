@@ -164,3 +164,19 @@ def test_bad_pose_raises_input_error_naming_the_problem(x, match):
     with pytest.raises(InputError, match=match):
         structure_matrix(_robot(2, UNIT_SQUARE), np.array(x))
     assert issubclass(InputError, CdprError) and issubclass(CdprError, ValueError)
+
+
+@pytest.mark.parametrize(("n", "m"), [(2, 3), (2, 4), (3, 6), (6, 8), (6, 12)])
+def test_kernel_basis_is_an_orthonormal_null_space(n: int, m: int) -> None:
+    """H of eqs. 6-7 against scipy's null space: A^T H = 0, H^T H = I, same span."""
+    from scipy.linalg import null_space
+
+    from cdpr_force_node.solution_space import kernel_basis
+
+    AT = np.random.default_rng(n * 100 + m).normal(size=(n, m))
+    H = kernel_basis(AT)
+    ref = null_space(AT)
+    assert H.shape == ref.shape == (m, m - n)
+    np.testing.assert_allclose(AT @ H, 0.0, atol=1e-12)
+    np.testing.assert_allclose(H.T @ H, np.eye(m - n), atol=1e-12)
+    np.testing.assert_allclose(H @ H.T, ref @ ref.T, atol=1e-12)  # same projector
