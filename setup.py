@@ -1,6 +1,6 @@
 from glob import glob
 
-from setuptools import setup
+from setuptools import Extension, setup
 
 package_name = "cdpr_control"
 
@@ -16,8 +16,18 @@ setup(
         ("share/" + package_name + "/config/scenarios", glob("config/scenarios/*.yaml")),
         ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
     ],
+    # The compiled twin of the 2 kHz distribution path, loaded with ctypes (no Python API):
+    # cdpr_force_node/compiled.py. Built in place by scripts/setup.sh, installed by colcon.
+    ext_modules=[
+        Extension(
+            "cdpr_force_node._distribute",
+            sources=["cdpr_force_node/csrc/distribute.c"],
+            extra_compile_args=["-O3", "-fno-math-errno"],
+            libraries=["m"],
+        )
+    ],
     install_requires=["setuptools"],
-    zip_safe=True,
+    zip_safe=False,
     maintainer="CDPR force-control developers",
     maintainer_email="dev@example.com",
     description="Force control for cable-driven parallel robots (ROS 2 Jazzy).",

@@ -5,6 +5,7 @@ broken cable), times on the same smoothly varying inputs:
   feasible  - the puncture method (feasibility check + feasible forces)
   NCM       - the nearest corner method alone
   switching - what the force node calls each cycle (puncture, else nearest corner)
+  numpy     - the same switching call on the numpy reference backend
   QP        - OSQP's warm-started slack QP (eq. 10), the optimisation baseline
 and prints each method's ratio to the QP (QP time / method time) measured in this run.
 
@@ -19,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from cdpr_force_node.distribution import DistributorConfig, ForceDistributor, Method
+from cdpr_force_node.distribution import Backend, DistributorConfig, ForceDistributor, Method
 from cdpr_force_node.geometry import structure_matrix
 from cdpr_force_node.robot import load_robot, robot_from_dict
 
@@ -83,13 +84,15 @@ def time_calls(fn, data) -> np.ndarray:
 def bench_robot(robot, calls: int, broken: bool, rng) -> dict[str, np.ndarray]:
     data = list(inputs(robot, calls, rng))
     res = {}
-    for name, method in (
-        ("feasible", Method.AUTO),
-        ("NCM", Method.NEAREST_CORNER),
-        ("switching", Method.AUTO),
-        ("QP", Method.SLACK_QP),
+    for name, method, backend in (
+        ("feasible", Method.AUTO, Backend.AUTO),
+        ("NCM", Method.NEAREST_CORNER, Backend.AUTO),
+        ("switching", Method.AUTO, Backend.AUTO),
+        ("numpy", Method.AUTO, Backend.NUMPY),
+        ("QP", Method.SLACK_QP, Backend.AUTO),
     ):
-        d = ForceDistributor(robot.n, robot.f_min, robot.f_max, DistributorConfig(method=method))
+        cfg = DistributorConfig(method=method, backend=backend)
+        d = ForceDistributor(robot.n, robot.f_min, robot.f_max, cfg)
         if broken:
             d.remove_cable(0)
         fn = d.feasible_forces if name == "feasible" else d.compute
@@ -98,6 +101,7 @@ def bench_robot(robot, calls: int, broken: bool, rng) -> dict[str, np.ndarray]:
     d = ForceDistributor(robot.n, robot.f_min, robot.f_max)
     if broken:
         d.remove_cable(0)
+    res["backend"] = d.backend_note
     res["feasible_share"] = np.array([np.mean([d.compute(AT, w).wrench_met for AT, w in data])])
     return res
 
@@ -119,14 +123,15 @@ def main() -> None:
     robots += [random_robot(m, n, rng) for m, n in ms]
     print(
         f"{calls} calls per case; times in microseconds (median / p99); "
-        f"ratio = QP median / method median"
+        f"ratio = QP median / switching median; backend of the first three columns: "
+        f"{ForceDistributor(2, [1.0] * 3, [9.0] * 3).backend_note}"
     )
     head = (
         "| robot | m | n | broken | feasible share | puncture | nearest corner | "
-        "switching | slack QP (OSQP) | QP/switching |"
+        "switching | switching (numpy) | slack QP (OSQP) | QP/switching |"
     )
     print(head)
-    print("|" + "---|" * 10)
+    print("|" + "---|" * 11)
     for robot in robots:
         for broken in (False, True):
             if broken and robot.m - 1 < 1:
@@ -137,7 +142,7 @@ def main() -> None:
             print(
                 f"| {robot.name} | {robot.m - broken} | {robot.n} | {'yes' if broken else 'no'} "
                 f"| {r['feasible_share'][0]:.2f} | {cell(r['feasible'])} | {cell(r['NCM'])} | "
-                f"{cell(r['switching'])} | {cell(r['QP'])} | {ratio:.1f}x |",
+                f"{cell(r['switching'])} | {cell(r['numpy'])} | {cell(r['QP'])} | {ratio:.1f}x |",
                 flush=True,
             )
 

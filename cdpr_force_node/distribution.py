@@ -17,6 +17,7 @@ import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
 from . import closed_form as _cf
+from . import compiled as _compiled
 from .errors import InputError, SolverError
 from .nearest_corner import blend_corners, box_corners, corner_distances_sq, corner_weights
 from .puncture import puncture_from_factor
@@ -24,6 +25,7 @@ from .slack_qp import SlackQP
 from .solution_space import GramFactor, gram_factor
 
 __all__ = [
+    "Backend",
     "DistributionResult",
     "DistributorConfig",
     "FeasibleMethod",
@@ -56,6 +58,14 @@ class FeasibleMethod(StrEnum):
     IMPROVED_CLOSED_FORM = "improved_closed_form"
 
 
+class Backend(StrEnum):
+    """Who runs the 2 kHz path of ForceDistributor (the public functions are numpy)."""
+
+    AUTO = "auto"  # the compiled kernel when it is built and the robot fits, else numpy
+    COMPILED = "compiled"  # csrc/distribute.c via ctypes; an error if it cannot be used
+    NUMPY = "numpy"  # the numpy reference modules
+
+
 class Producer(IntEnum):
     """Which method produced the forces (values equal cdpr_msgs/WinchSetpoint METHOD_*)."""
 
@@ -75,6 +85,8 @@ class DistributorConfig:
     f_target : slack-QP target forces f~ [N]; None means the box centre.
     tol : relative tolerance of the feasibility tests (times max f_max).
     d_tol : a corner closer than d_tol * max f_max to S counts as lying on S.
+    backend : Backend; the compiled kernel covers AUTO, NEAREST_CORNER and the feasible
+        stage of AUTO_QP for n <= 6 and m <= 20 active cables.
     """
 
     method: Method = Method.AUTO
@@ -85,6 +97,7 @@ class DistributorConfig:
     f_target: tuple[float, ...] | None = None
     tol: float = 1e-9
     d_tol: float = 1e-12
+    backend: Backend = Backend.AUTO
 
 
 @dataclass
@@ -286,6 +299,7 @@ class ForceDistributor:
             config,
             method=Method(config.method),
             feasible_method=FeasibleMethod(config.feasible_method),
+            backend=Backend(config.backend),
         )
         self._rebuild()
 
@@ -321,7 +335,8 @@ class ForceDistributor:
         self._all_active = idx.size == self.m
         self._lo_a, self._hi_a = self._lo[idx], self._hi[idx]
         self._FE = box_corners(self._lo_a, self._hi_a) if 0 < idx.size <= 20 else None
-        self._f_tol = cfg.tol * float(self._hi.max())
+        # the numpy methods scale tol by the active cables' largest f_max
+        self._f_tol_a = cfg.tol * float(self._hi_a.max()) if idx.size else 0.0
         self._d_tol_sq = (cfg.d_tol * float(self._hi.max())) ** 2
         ft = 0.5 * (self._lo + self._hi) if cfg.f_target is None else np.asarray(cfg.f_target)
         self._f_target_a = ft[idx]
@@ -335,6 +350,35 @@ class ForceDistributor:
             d1 = _weights(cfg.D1, self.n, "D1")
             d2 = _weights(cfg.D2, self.m, "D2")[idx]
             self._qp = SlackQP(self.n, idx.size, d1, d2)
+        self._kernel = self._make_kernel()
+
+    def _make_kernel(self) -> _compiled.CompiledKernel | None:
+        cfg = self.config
+        if cfg.backend is Backend.NUMPY or cfg.method is Method.SLACK_QP:
+            self.backend_note = "numpy" if cfg.backend is Backend.NUMPY else "numpy (slack QP)"
+            return None
+        idx = self._idx
+        if idx.size == 0:
+            self.backend_note = "none (no cables)"
+            return None
+        why = _compiled.load()[1]
+        if not why and not (self.n <= _compiled.MAX_N and idx.size <= _compiled.MAX_M):
+            why = f"n = {self.n}, m = {idx.size} exceed the compiled kernel's limits"
+        if why:
+            if cfg.backend is Backend.COMPILED:
+                raise InputError(f"backend 'compiled' unavailable: {why}")
+            self.backend_note = f"numpy ({why})"
+            return None
+        self.backend_note = "compiled"
+        icf = cfg.feasible_method is FeasibleMethod.IMPROVED_CLOSED_FORM
+        return _compiled.CompiledKernel(
+            self.n, self.m, idx, self._lo_a, self._hi_a, icf, cfg.p, self._f_tol_a, self._d_tol_sq
+        )
+
+    @property
+    def backend(self) -> Backend:
+        """The backend in use now (Backend.COMPILED or Backend.NUMPY); see backend_note."""
+        return Backend.NUMPY if self._kernel is None else Backend.COMPILED
 
     # ---- the real-time path ---------------------------------------------------------------
     def compute(self, AT: FloatArray, w: FloatArray) -> DistributionResult:
@@ -342,18 +386,16 @@ class ForceDistributor:
 
         # called from the 2 kHz tick
         """
-        AT, w = np.asarray(AT, dtype=float), np.asarray(w, dtype=float)
-        if AT.shape != (self.n, self.m) or w.shape != (self.n,):
-            raise InputError(
-                f"expected A^T {(self.n, self.m)} and w ({self.n},), got {AT.shape} and {w.shape}"
-            )
-        if not (math.isfinite(float(AT.sum())) and math.isfinite(float(w.sum()))) and not (
-            np.isfinite(AT).all() and np.isfinite(w).all()  # the sum may overflow
-        ):
-            raise InputError("A^T or w contains NaN or Inf")
-        forces = np.zeros(self.m)
+        AT, w = self._checked(AT, w)
         if self._idx.size == 0:  # every cable broken: nothing to command
-            return DistributionResult(forces, Producer.SAFE_HOLD, False, w.copy(), "no cables")
+            return DistributionResult(
+                np.zeros(self.m), Producer.SAFE_HOLD, False, w.copy(), "no cables"
+            )
+        if self._kernel is not None:
+            res = self._compute_compiled(AT, w)
+            if res is not None:
+                return res
+        forces = np.zeros(self.m)
         A = AT if self._all_active else AT[:, self._idx]
         fac = gram_factor(A)
         cfg = self.config
@@ -362,16 +404,54 @@ class ForceDistributor:
             producer, met, status = self._feasible_producer, True, "ok"
         else:
             met = False
-            status = "outside WFW"
-            if fac.rank < self.n:
-                status = "singular pose" if self._idx.size >= self.n else "fewer cables than DOF"
-            f, producer, status = self._outside(A, w, fac, status)
+            f, producer, status = self._outside(A, w, fac, self._infeasible_status(fac.rank))
         forces[self._idx] = f
         residual = A @ f + w
         return DistributionResult(forces, producer, met, residual, status, fac.rank)
 
+    def _compute_compiled(self, AT: FloatArray, w: FloatArray) -> DistributionResult | None:
+        """The compiled kernel's cycle; None hands AUTO_QP's infeasible case to the QP.
+
+        # called from the 2 kHz tick
+        """
+        k, method = self._kernel, self.config.method
+        mode = _KERNEL_MODE[method]
+        code = k.run(AT, w, mode)
+        if code >= 0:
+            producer = Producer(code)
+            met = producer is not Producer.NEAREST_CORNER
+            status = "ok" if met else self._infeasible_status(k.rank)
+            return DistributionResult(
+                k.forces.copy(), producer, met, k.residual.copy(), status, k.rank
+            )
+        if code == _compiled.BAD_VALUES:
+            raise InputError(_NON_FINITE)
+        if code != _compiled.NOT_FOUND:
+            raise SolverError(f"compiled kernel returned error code {code}")
+        A = AT if self._all_active else AT[:, self._idx]
+        f, producer, status = self._outside(A, w, None, self._infeasible_status(k.rank))
+        forces = np.zeros(self.m)
+        forces[self._idx] = f
+        return DistributionResult(forces, producer, False, A @ f + w, status, k.rank)
+
+    def _checked(self, AT: ArrayLike, w: ArrayLike) -> tuple[FloatArray, FloatArray]:
+        # called from the 2 kHz tick
+        AT, w = np.asarray(AT, dtype=float), np.asarray(w, dtype=float)
+        if AT.shape != (self.n, self.m) or w.shape != (self.n,):
+            raise InputError(
+                f"expected A^T {(self.n, self.m)} and w ({self.n},), got {AT.shape} and {w.shape}"
+            )
+        if self._kernel is None and not _finite(AT, w):  # the kernel checks it itself
+            raise InputError(_NON_FINITE)
+        return AT, w
+
+    def _infeasible_status(self, rank: int) -> str:
+        if rank >= self.n:
+            return "outside WFW"
+        return "singular pose" if self._idx.size >= self.n else "fewer cables than DOF"
+
     def _outside(
-        self, A: FloatArray, w: FloatArray, fac: GramFactor, status: str
+        self, A: FloatArray, w: FloatArray, fac: GramFactor | None, status: str
     ) -> tuple[FloatArray, Producer, str]:
         """Bounded forces when no feasible ones were found (or none were asked for).
 
@@ -383,13 +463,21 @@ class ForceDistributor:
             if qp.converged:
                 return qp.f, Producer.SLACK_QP, qp.status if method is Method.SLACK_QP else status
             status = f"slack QP failed ({qp.status}): nearest corner"  # never command it
-        return self._nearest_corner(A, w, fac), Producer.NEAREST_CORNER, status
+        return self._nearest_corner(A, w, fac or gram_factor(A)), Producer.NEAREST_CORNER, status
 
     def feasible_forces(self, AT: FloatArray, w: FloatArray) -> FloatArray | None:
         """The feasible method alone on the active cables (None: it finds nothing).
 
         Returns the active cables' forces only; used by benchmarks and workspace maps.
         """
+        AT, w = self._checked(AT, w)
+        if self._idx.size == 0:
+            return None
+        if self._kernel is not None:
+            code = self._kernel.run(AT, w, _compiled.KernelMode.FEASIBLE)
+            if code == _compiled.BAD_VALUES:
+                raise InputError(_NON_FINITE)
+            return self._kernel.forces[self._idx] if code >= 0 else None
         A = AT if self._all_active else AT[:, self._idx]
         return self._feasible(A, w, gram_factor(A))
 
@@ -408,3 +496,18 @@ class ForceDistributor:
         return blend_corners(
             FE, corner_weights(d2, self.config.p, self._d_tol_sq), self._lo_a, self._hi_a
         )
+
+
+_NON_FINITE = "A^T or w contains NaN or Inf"
+
+_KERNEL_MODE = {
+    Method.AUTO: _compiled.KernelMode.AUTO,
+    Method.AUTO_QP: _compiled.KernelMode.FEASIBLE,
+    Method.NEAREST_CORNER: _compiled.KernelMode.NEAREST_CORNER,
+}
+
+
+def _finite(AT: FloatArray, w: FloatArray) -> bool:
+    if math.isfinite(float(AT.sum())) and math.isfinite(float(w.sum())):
+        return True
+    return bool(np.isfinite(AT).all() and np.isfinite(w).all())  # the sum may overflow

@@ -2,7 +2,8 @@
 # One-command, idempotent setup for a fresh machine (no apt ROS needed):
 #   1. .venv with pinned ROS 2 Jazzy wheels and project dependencies (constraints.txt),
 #   2. the wheels' CMake files repointed at this interpreter (jazzy-on-pip.md),
-#   3. colcon build of msg_defs/ (cdpr_msgs) and the root ament_python package (cdpr_control).
+#   3. colcon build of msg_defs/ (cdpr_msgs) and the root ament_python package (cdpr_control),
+#      which compiles the force node's C kernel in place (cdpr_force_node/_distribute*.so).
 # Each step is skipped when the stamp of its inputs is unchanged, so a re-run takes ~1 s.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -38,9 +39,11 @@ fi
 
 # --- 3. colcon build --------------------------------------------------------------------
 # colcon stops descending at the root package, so msg_defs is named explicitly.
-want=$(find msg_defs package.xml setup.py setup.cfg resource config launch -type f 2>/dev/null \
+want=$(find msg_defs package.xml setup.py setup.cfg resource config launch cdpr_force_node/csrc \
+  -type f 2>/dev/null \
   | sort | xargs cat | cat - <(echo "$want") | sha256sum | cut -c1-16)
-if [ "$(cat install/.stamp 2>/dev/null)" != "$want" ]; then
+kernel=$(ls cdpr_force_node/_distribute*.so 2>/dev/null || true)
+if [ "$(cat install/.stamp 2>/dev/null)" != "$want" ] || [ -z "$kernel" ]; then
   echo "[setup] colcon build"; mkdir -p log
   (
     export PATH="$VENV/bin:$PATH" VIRTUAL_ENV="$VENV"
@@ -50,6 +53,8 @@ if [ "$(cat install/.stamp 2>/dev/null)" != "$want" ]; then
       --cmake-args -DPython3_EXECUTABLE="$VENV/bin/python" -DBUILD_TESTING=OFF \
       > log/colcon-build.txt 2>&1 || { tail -40 log/colcon-build.txt; exit 1; }
   )
+  ls cdpr_force_node/_distribute*.so >/dev/null 2>&1 \
+    || { echo "[setup] the C kernel was not built; see log/colcon-build.txt"; exit 1; }
   echo "$want" > install/.stamp
 fi
 echo "[setup] ok"

@@ -196,8 +196,14 @@ def min_norm_qp(AT: np.ndarray, w: np.ndarray, lo: np.ndarray, hi: np.ndarray):
     res = prob.solve(raise_error=False)
     if res.info.status_val == osqp.SolverStatus.OSQP_PRIMAL_INFEASIBLE:
         return None
+    if res.info.status_val == osqp.SolverStatus.OSQP_MAX_ITER_REACHED:
+        raise NotConverged(f"OSQP reference: {res.info.status} ({res.info.iter} iterations)")
     assert res.info.status_val == osqp.SolverStatus.OSQP_SOLVED, res.info.status
     return res.x
+
+
+class NotConverged(AssertionError):
+    """A reference solver did not reach its tolerance (the check cannot be made)."""
 
 
 def slack_qp_ref(AT, w, lo, hi, D1, D2, f_target) -> np.ndarray:

@@ -1,6 +1,6 @@
 """ForceDistributor: method switching, residual reporting, cable removal, input
 validation and singular poses, checked against the LP, the brute-force nearest corner and
-the BVLS slack QP of ``references``."""
+the BVLS slack QP of ``references``, on both backends (the compiled kernel and numpy)."""
 
 from __future__ import annotations
 
@@ -27,6 +27,9 @@ from cdpr_force_node.wrench import gravity_wrench
 
 BOUNDARY = 1e-7
 
+# every test runs on the compiled kernel and on the numpy reference
+pytestmark = pytest.mark.parametrize("backend", ["compiled", "numpy"])
+
 
 def _cls(AT, w, lo, hi) -> int:
     t = lp_margin(AT, w, lo, hi)
@@ -49,8 +52,8 @@ def _check_common(res, AT, w, lo, hi):
 
 @settings(max_examples=80, deadline=None)
 @given(pr=problems(r_min=0, r_max=6, m_max=9), p=st.sampled_from([2.0, 8.0, 20.0]))
-def test_auto_reports_puncture_when_lp_feasible_and_nearest_corner_otherwise(pr, p):
-    d = ForceDistributor(pr.n, pr.lo, pr.hi, DistributorConfig(p=p))
+def test_auto_reports_puncture_when_lp_feasible_and_nearest_corner_otherwise(backend, pr, p):
+    d = ForceDistributor(pr.n, pr.lo, pr.hi, DistributorConfig(backend=backend, p=p))
     res = d.compute(pr.AT, pr.w)
     _check_common(res, pr.AT, pr.w, pr.lo, pr.hi)
     cls = _cls(pr.AT, pr.w, pr.lo, pr.hi)
@@ -66,7 +69,7 @@ def test_auto_reports_puncture_when_lp_feasible_and_nearest_corner_otherwise(pr,
     np.testing.assert_allclose(res.forces, ref, rtol=0, atol=1e-8 * float(pr.hi.max()))
 
 
-def test_auto_switching_miss_fraction_is_small():
+def test_auto_switching_miss_fraction_is_small(backend):
     missed = feasible = 0
     for k in range(150):
         n = (2, 3, 6)[k % 3]
@@ -74,15 +77,19 @@ def test_auto_switching_miss_fraction_is_small():
         if _cls(pr.AT, pr.w, pr.lo, pr.hi) != 1:
             continue
         feasible += 1
-        res = ForceDistributor(pr.n, pr.lo, pr.hi).compute(pr.AT, pr.w)
+        res = ForceDistributor(pr.n, pr.lo, pr.hi, DistributorConfig(backend=backend)).compute(
+            pr.AT, pr.w
+        )
         missed += not res.wrench_met
     assert feasible > 40 and missed <= 0.03 * feasible
 
 
 @settings(max_examples=30, deadline=None)
 @given(pr=problems(r_min=1, r_max=1, spread=0.25))
-def test_auto_inside_wfw_for_r1_returns_the_min_norm_solution(pr):
-    res = ForceDistributor(pr.n, pr.lo, pr.hi).compute(pr.AT, pr.w)
+def test_auto_inside_wfw_for_r1_returns_the_min_norm_solution(backend, pr):
+    res = ForceDistributor(pr.n, pr.lo, pr.hi, DistributorConfig(backend=backend)).compute(
+        pr.AT, pr.w
+    )
     exact = min_norm_qp_r1(pr.AT, pr.w, pr.lo, pr.hi)
     if res.wrench_met and np.linalg.cond(pr.AT) < 1e3:
         np.testing.assert_allclose(res.forces, exact, rtol=0, atol=1e-8 * float(pr.hi.max()))
@@ -90,8 +97,8 @@ def test_auto_inside_wfw_for_r1_returns_the_min_norm_solution(pr):
 
 @settings(max_examples=30, deadline=None)
 @given(pr=problems(r_min=1, r_max=5, m_max=9))
-def test_improved_closed_form_as_feasible_method(pr):
-    cfg = DistributorConfig(feasible_method=FeasibleMethod.IMPROVED_CLOSED_FORM)
+def test_improved_closed_form_as_feasible_method(backend, pr):
+    cfg = DistributorConfig(backend=backend, feasible_method=FeasibleMethod.IMPROVED_CLOSED_FORM)
     res = ForceDistributor(pr.n, pr.lo, pr.hi, cfg).compute(pr.AT, pr.w)
     _check_common(res, pr.AT, pr.w, pr.lo, pr.hi)
     if res.wrench_met:
@@ -103,8 +110,8 @@ def test_improved_closed_form_as_feasible_method(pr):
 
 @settings(max_examples=30, deadline=None)
 @given(pr=problems(r_min=0, r_max=5, m_max=9))
-def test_nearest_corner_method_never_claims_the_wrench(pr):
-    cfg = DistributorConfig(method=Method.NEAREST_CORNER, p=8.0)
+def test_nearest_corner_method_never_claims_the_wrench(backend, pr):
+    cfg = DistributorConfig(backend=backend, method=Method.NEAREST_CORNER, p=8.0)
     res = ForceDistributor(pr.n, pr.lo, pr.hi, cfg).compute(pr.AT, pr.w)
     _check_common(res, pr.AT, pr.w, pr.lo, pr.hi)
     assert res.producer is Producer.NEAREST_CORNER and not res.wrench_met
@@ -117,8 +124,8 @@ def test_nearest_corner_method_never_claims_the_wrench(pr):
     pr=problems(r_min=0, r_max=5, m_max=9),
     method=st.sampled_from([Method.SLACK_QP, Method.AUTO_QP]),
 )
-def test_slack_qp_methods_equal_bvls(pr, method):
-    d = ForceDistributor(pr.n, pr.lo, pr.hi, DistributorConfig(method=method))
+def test_slack_qp_methods_equal_bvls(backend, pr, method):
+    d = ForceDistributor(pr.n, pr.lo, pr.hi, DistributorConfig(backend=backend, method=method))
     for _ in range(2):  # second call is warm-started
         res = d.compute(pr.AT, pr.w)
     _check_common(res, pr.AT, pr.w, pr.lo, pr.hi)
@@ -129,11 +136,11 @@ def test_slack_qp_methods_equal_bvls(pr, method):
         assert method is Method.AUTO_QP and res.producer is Producer.PUNCTURE
 
 
-def test_auto_qp_reports_a_failed_qp():
+def test_auto_qp_reports_a_failed_qp(backend):
     AT = np.array([[0.941, 0.074, 0.599, 0.454], [-0.338, -0.997, -0.8, 0.891]])
     w = np.array([-137.3, -4.6])
     lo, hi = np.full(4, 39.5), np.full(4, 109.2)
-    cfg = DistributorConfig(method=Method.AUTO_QP, D1=1e3, D2=1e-3)
+    cfg = DistributorConfig(backend=backend, method=Method.AUTO_QP, D1=1e3, D2=1e-3)
     res = ForceDistributor(2, lo, hi, cfg).compute(AT, w)
     ref = slack_qp_ref(AT, w, lo, hi, 1e3, 1e-3, 0.5 * (lo + hi))
     assert res.status != "outside WFW" or np.allclose(res.forces, ref, atol=1e-3)
@@ -144,9 +151,9 @@ def test_auto_qp_reports_a_failed_qp():
 
 @settings(max_examples=40, deadline=None)
 @given(pr=problems(r_min=1, r_max=6, m_max=9), data=st.data())
-def test_remove_cable_zeroes_it_and_distributes_over_the_rest(pr, data):
+def test_remove_cable_zeroes_it_and_distributes_over_the_rest(backend, pr, data):
     i = data.draw(st.integers(0, pr.m - 1))
-    d = ForceDistributor(pr.n, pr.lo, pr.hi, DistributorConfig(p=8.0))
+    d = ForceDistributor(pr.n, pr.lo, pr.hi, DistributorConfig(backend=backend, p=8.0))
     d.remove_cable(i)
     res = d.compute(pr.AT, pr.w)
     assert res.forces[i] == 0.0
@@ -173,9 +180,9 @@ def test_remove_cable_zeroes_it_and_distributes_over_the_rest(pr, data):
     assert np.all(full.forces >= pr.lo)
 
 
-def test_cablar_cable_break_reproduces_the_r1_vectors():
+def test_cablar_cable_break_reproduces_the_r1_vectors(backend):
     AT, w, lo, hi = cablar((1.47, 1.38))
-    d = ForceDistributor(2, lo, hi, DistributorConfig(p=2.0))
+    d = ForceDistributor(2, lo, hi, DistributorConfig(backend=backend, p=2.0))
     d.remove_cable(1)
     res = d.compute(AT, w)
     np.testing.assert_allclose(res.forces, [652.817443, 0.0, 150, 669.063551], atol=1e-6)
@@ -188,27 +195,29 @@ def test_cablar_cable_break_reproduces_the_r1_vectors():
     assert res.status == "outside WFW"
 
 
-def test_paper_frame_robot_reproduces_the_unit_square_vectors_in_its_cable_order():
+def test_paper_frame_robot_reproduces_the_unit_square_vectors_in_its_cable_order(backend):
     """§4.4 (C) lists winches (0,0), (1,0), (1,1), (0,1); paper_r1_frame.yaml numbers them
     clockwise (0,0), (0,1), (1,1), (1,0): yaml index k is note index [0, 3, 2, 1][k]."""
     rob = load_robot(ROBOT_DIR_HINT / "paper_r1_frame.yaml")
     AT = structure_matrix(rob, np.array([0.35, 0.8]))
     w = gravity_wrench(rob)
     order = [0, 3, 2, 1]
-    res = ForceDistributor(2, rob.f_min, rob.f_max, DistributorConfig(p=2.0)).compute(AT, w)
+    res = ForceDistributor(
+        2, rob.f_min, rob.f_max, DistributorConfig(backend=backend, p=2.0)
+    ).compute(AT, w)
     np.testing.assert_allclose(
         res.forces, np.array([5, 6.22586, 21.570538, 25.958805])[order], atol=1e-6
     )
-    nc = DistributorConfig(method=Method.NEAREST_CORNER, p=2.0)
+    nc = DistributorConfig(backend=backend, method=Method.NEAREST_CORNER, p=2.0)
     res = ForceDistributor(2, rob.f_min, rob.f_max, nc).compute(AT, w)
     np.testing.assert_allclose(
         res.forces, np.array([18.529914, 17.153582, 22.881183, 27.275455])[order], atol=1e-6
     )
 
 
-def test_all_cables_removed_is_a_safe_hold():
+def test_all_cables_removed_is_a_safe_hold(backend):
     AT, w, lo, hi = cablar((0.0, 2.5))
-    d = ForceDistributor(2, lo, hi)
+    d = ForceDistributor(2, lo, hi, DistributorConfig(backend=backend))
     for i in range(4):
         d.remove_cable(i)
     res = d.compute(AT, w)
@@ -217,8 +226,8 @@ def test_all_cables_removed_is_a_safe_hold():
 
 
 @pytest.mark.parametrize("index", [4, -1, 10, 1.0, "1", None])
-def test_unknown_cable_index_raises_input_error(index):
-    d = ForceDistributor(2, np.full(4, 5.0), np.full(4, 150.0))
+def test_unknown_cable_index_raises_input_error(backend, index):
+    d = ForceDistributor(2, np.full(4, 5.0), np.full(4, 150.0), DistributorConfig(backend=backend))
     with pytest.raises(InputError, match="cable index"):
         d.remove_cable(index)
     assert d.active.all()
@@ -227,8 +236,10 @@ def test_unknown_cable_index_raises_input_error(index):
 # ---- bad inputs ---------------------------------------------------------------------------
 
 
-def _dist(**cfg):
-    return ForceDistributor(2, np.full(4, 5.0), np.full(4, 150.0), DistributorConfig(**cfg))
+def _dist(backend, **cfg):
+    return ForceDistributor(
+        2, np.full(4, 5.0), np.full(4, 150.0), DistributorConfig(backend=backend, **cfg)
+    )
 
 
 @pytest.mark.parametrize(
@@ -243,9 +254,9 @@ def _dist(**cfg):
         (np.full((2, 4), 0.5), np.zeros(3), "expected A"),
     ],
 )
-def test_bad_compute_inputs_raise_value_errors_naming_the_problem(AT, w, match):
+def test_bad_compute_inputs_raise_value_errors_naming_the_problem(backend, AT, w, match):
     with pytest.raises(ValueError, match=match) as err:
-        _dist().compute(AT, w)
+        _dist(backend).compute(AT, w)
     assert isinstance(err.value, CdprError)
 
 
@@ -261,17 +272,22 @@ def test_bad_compute_inputs_raise_value_errors_naming_the_problem(AT, w, match):
         ({"f_target": (1.0, 2.0)}, "f_target"),
     ],
 )
-def test_bad_config_raises_value_error_naming_the_problem(kw, match):
+def test_bad_config_raises_value_error_naming_the_problem(backend, kw, match):
     with pytest.raises(InputError, match=match):
-        _dist(**kw)
+        _dist(backend, **kw)
 
 
-def test_bad_limits_raise_value_errors():
+def test_bad_limits_raise_value_errors(backend):
     with pytest.raises(InputError, match="f_min"):
-        ForceDistributor(2, np.full(4, 150.0), np.full(4, 5.0))
+        ForceDistributor(2, np.full(4, 150.0), np.full(4, 5.0), DistributorConfig(backend=backend))
     with pytest.raises(InputError, match="f_min"):
-        ForceDistributor(2, np.full(4, 5.0), np.array([150.0, 150.0, 5.0, 150.0]))
-    d = _dist()
+        ForceDistributor(
+            2,
+            np.full(4, 5.0),
+            np.array([150.0, 150.0, 5.0, 150.0]),
+            DistributorConfig(backend=backend),
+        )
+    d = _dist(backend)
     with pytest.raises(InputError, match="f_min"):
         d.set_limits(np.full(4, 10.0), np.full(4, 10.0))
     with pytest.raises(InputError, match="f_max"):
@@ -281,16 +297,16 @@ def test_bad_limits_raise_value_errors():
     np.testing.assert_array_equal(d.f_min, 5.0)  # unchanged after the failures
 
 
-def test_unknown_method_name_raises_value_error():
+def test_unknown_method_name_raises_value_error(backend):
     with pytest.raises(ValueError, match="bogus"):
-        _dist(method="bogus")
+        _dist(backend, method="bogus")
 
 
 # ---- singular poses -------------------------------------------------------------------------
 
 
-def test_rank_deficient_pose_with_exact_zero_row_is_reported():
-    d = ForceDistributor(2, np.full(3, 5.0), np.full(3, 150.0))
+def test_rank_deficient_pose_with_exact_zero_row_is_reported(backend):
+    d = ForceDistributor(2, np.full(3, 5.0), np.full(3, 150.0), DistributorConfig(backend=backend))
     AT = np.array([[1.0, 1.0, -1.0], [0.0, 0.0, 0.0]])  # all cables horizontal
     res = d.compute(AT, np.array([-10.0, 9.81]))
     _check_common(res, AT, np.array([-10.0, 9.81]), np.full(3, 5.0), np.full(3, 150.0))
@@ -311,38 +327,38 @@ def test_rank_deficient_pose_with_exact_zero_row_is_reported():
     ],
     ids=["identical-columns", "collinear", "planar-body-rank-2"],
 )
-def test_singular_pose_is_reported_not_claimed_as_met(AT):
+def test_singular_pose_is_reported_not_claimed_as_met(backend, AT):
     n, m = AT.shape
     lo, hi = np.full(m, 5.0), np.full(m, 150.0)
     w = -AT @ np.full(m, 50.0)
-    res = ForceDistributor(n, lo, hi).compute(AT, w)
+    res = ForceDistributor(n, lo, hi, DistributorConfig(backend=backend)).compute(AT, w)
     _check_common(res, AT, w, lo, hi)
     assert not res.wrench_met and res.status == "singular pose"
     assert res.rank == np.linalg.matrix_rank(AT)
 
 
-def test_fewer_cables_than_dof_is_reported_not_claimed_as_met():
+def test_fewer_cables_than_dof_is_reported_not_claimed_as_met(backend):
     AT = np.array([[0.6, 0.7], [-0.7, -0.2], [0.2, 0.0]])  # n = 3, m = 2
     w = np.array([-71.0, 47.0, -10.0])
     lo, hi = np.full(2, 5.0), np.full(2, 150.0)
-    res = ForceDistributor(3, lo, hi).compute(AT, w)
+    res = ForceDistributor(3, lo, hi, DistributorConfig(backend=backend)).compute(AT, w)
     _check_common(res, AT, w, lo, hi)
     assert not res.wrench_met and res.status == "fewer cables than DOF" and res.rank == 2
 
 
 @settings(max_examples=30, deadline=None)
 @given(seed=st.integers(0, 2**31), n=st.sampled_from([3, 6]), deficit=st.integers(1, 2))
-def test_fewer_cables_than_dof_never_crashes_and_stays_in_bounds(seed, n, deficit):
+def test_fewer_cables_than_dof_never_crashes_and_stays_in_bounds(backend, seed, n, deficit):
     pr = make_problem(seed, n, n - deficit)
-    res = ForceDistributor(n, pr.lo, pr.hi).compute(pr.AT, pr.w)
+    res = ForceDistributor(n, pr.lo, pr.hi, DistributorConfig(backend=backend)).compute(pr.AT, pr.w)
     assert np.all(np.isfinite(res.forces))
     assert np.all(res.forces >= pr.lo) and np.all(res.forces <= pr.hi + 1e-12 * pr.hi.max())
     np.testing.assert_allclose(res.residual, pr.AT @ res.forces + pr.w, atol=1e-9)
 
 
-def test_removing_cables_below_n_is_reported():
+def test_removing_cables_below_n_is_reported(backend):
     AT, w, lo, hi = cablar((0.0, 2.5))
-    d = ForceDistributor(2, lo, hi)
+    d = ForceDistributor(2, lo, hi, DistributorConfig(backend=backend))
     for i in (0, 1, 2):
         d.remove_cable(i)
     res = d.compute(AT, w)

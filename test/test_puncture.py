@@ -8,13 +8,29 @@ the minimum-norm feasible distribution; how often it misses an LP-feasible wrenc
 
 from __future__ import annotations
 
+import sys
+
 import numpy as np
 import pytest
+from backends import swap_backend
 from hypothesis import assume, given, settings
-from references import least_squares_point, lp_margin, min_norm_qp, min_norm_qp_r1
+from references import (
+    NotConverged,
+    least_squares_point,
+    lp_margin,
+    min_norm_qp,
+    min_norm_qp_r1,
+)
 from strategies import cablar, ipanema, make_problem, problems, unit_square
 
 from cdpr_force_node.distribution import improved_closed_form, puncture
+
+
+@pytest.fixture(scope="module", autouse=True, params=["numpy", "compiled"])
+def backend(request):
+    """Every test runs on the numpy reference and on the compiled kernel."""
+    yield from swap_backend(sys.modules[__name__], request)
+
 
 BOUNDARY = 1e-7  # |LP margin| below BOUNDARY * max f_max: too close to call, skipped
 
@@ -74,7 +90,10 @@ def test_puncture_equals_min_norm_qp_for_r1(pr):
     assert exact is not None
     scale = float(pr.hi.max())
     np.testing.assert_allclose(f, exact, rtol=0, atol=1e-9 * scale)
-    qp = min_norm_qp(pr.AT, pr.w, pr.lo, pr.hi)
+    try:  # a second, iterative reference; OSQP at 1e-11 sometimes runs out of iterations
+        qp = min_norm_qp(pr.AT, pr.w, pr.lo, pr.hi)
+    except NotConverged:
+        return
     np.testing.assert_allclose(f, qp, rtol=0, atol=1e-6 * scale)
 
 

@@ -1,0 +1,160 @@
+"""ctypes binding of ``csrc/distribute.c``, the compiled twin of the distributor's 2 kHz path.
+
+The numpy modules stay the reference (they follow the paper); the C file repeats their
+steps without the ~1 us of interpreter overhead per numpy call. ``setup.py`` builds it as
+``_distribute*.so`` next to this file (``scripts/setup.sh`` and colcon do that). When it is
+missing, :func:`load` says why and the distributor runs the numpy path.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import importlib.machinery
+from enum import IntEnum
+from pathlib import Path
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["MAX_M", "MAX_N", "CompiledKernel", "KernelMode", "load"]
+
+MAX_N = 6  # csrc/distribute.c MAXN
+MAX_M = 20  # csrc/distribute.c MAXM
+
+FloatArray = NDArray[np.float64]
+
+
+class KernelMode(IntEnum):
+    AUTO = 0  # feasible method, nearest corner when it finds nothing
+    NEAREST_CORNER = 1
+    FEASIBLE = 2  # feasible method only (NOT_FOUND when it finds nothing)
+
+
+NOT_FOUND, BAD_VALUES, BAD_SIZES = -1, -2, -3
+
+_vp, _d = ctypes.c_void_p, ctypes.c_double
+
+
+class _Problem(ctypes.Structure):
+    """csrc/distribute.c cdpr_problem_t (same field order and types)."""
+
+    _fields_ = [
+        ("n", ctypes.c_int),
+        ("m_all", ctypes.c_int),
+        ("m", ctypes.c_int),
+        ("feasible_method", ctypes.c_int),
+        ("AT_all", _vp),
+        ("w", _vp),
+        ("idx", _vp),
+        ("lo", _vp),
+        ("hi", _vp),
+        ("p", _d),
+        ("f_tol", _d),
+        ("d_tol_sq", _d),
+        ("rank_tol", _d),
+        ("d2", _vp),
+        ("f_out", _vp),
+        ("res_out", _vp),
+        ("rank", ctypes.c_int),
+        ("cond", _d),
+    ]
+
+
+_lib: ctypes.CDLL | None = None
+_why = ""
+
+
+def load() -> tuple[ctypes.CDLL | None, str]:
+    """The compiled kernel, or (None, reason) when it is not built or does not load."""
+    global _lib, _why
+    if _lib is not None or _why:
+        return _lib, _why
+    here = Path(__file__).resolve().parent
+    paths = [here / f"_distribute{s}" for s in importlib.machinery.EXTENSION_SUFFIXES]
+    found = [p for p in paths if p.is_file()]
+    if not found:
+        _why = f"{here}/_distribute*.so is not built (run scripts/setup.sh)"
+        return None, _why
+    try:
+        lib = ctypes.CDLL(str(found[0]))
+    except OSError as e:
+        _why = f"cannot load {found[0]}: {e}"
+        return None, _why
+    lib.cdpr_run.argtypes = [ctypes.POINTER(_Problem), ctypes.c_int]
+    lib.cdpr_run.restype = ctypes.c_int
+    _lib = lib
+    return _lib, ""
+
+
+class CompiledKernel:
+    """One robot configuration (active cables, limits, tolerances) bound to the C kernel.
+
+    Built between cycles; :meth:`run` is the per-cycle call: it copies A^T and w into
+    buffers whose addresses were taken once into one C struct, so a call costs ~1 us of
+    Python.
+
+    Parameters
+    ----------
+    n, m_all : wrench dimension and number of cables (A^T is n x m_all).
+    idx : the active cables (sorted indices).
+    lo, hi : their force limits [N].
+    icf : feasible method is the improved closed form (else the puncture method).
+    p : nearest-corner exponent (eq. 12).
+    f_tol : feasibility tolerance [N]; d_tol_sq : on-S distance threshold [N^2].
+    rank_tol : relative singular-value threshold of the rank test (solution_space).
+    """
+
+    def __init__(
+        self,
+        n: int,
+        m_all: int,
+        idx: NDArray[np.intp],
+        lo: FloatArray,
+        hi: FloatArray,
+        icf: bool,
+        p: float,
+        f_tol: float,
+        d_tol_sq: float,
+        rank_tol: float = 1e-6,
+    ) -> None:
+        lib, why = load()
+        if lib is None:
+            raise RuntimeError(why)
+        m = len(idx)
+        if not (1 <= n <= MAX_N and 1 <= m <= MAX_M):
+            raise ValueError(f"the compiled kernel takes n <= {MAX_N}, m <= {MAX_M}")
+        self.AT = np.zeros((n, m_all))
+        self.w = np.zeros(n)
+        self._idx = np.ascontiguousarray(idx, dtype=np.intc)
+        self._lo, self._hi = np.array(lo, dtype=float), np.array(hi, dtype=float)
+        self._d2 = np.empty(1 << m)
+        self.forces = np.zeros(m_all)
+        self.residual = np.zeros(n)
+        self._problem = _Problem(
+            n, m_all, m, int(bool(icf)),
+            *(a.ctypes.data for a in (self.AT, self.w, self._idx, self._lo, self._hi)),
+            float(p), float(f_tol), float(d_tol_sq), float(rank_tol),
+            *(a.ctypes.data for a in (self._d2, self.forces, self.residual)),
+        )  # fmt: skip
+        self._ref = ctypes.byref(self._problem)
+        self._fn = lib.cdpr_run
+
+    def run(self, AT: FloatArray, w: FloatArray, mode: KernelMode) -> int:
+        """One distribution: the producer code (Producer values), or NOT_FOUND / BAD_VALUES.
+
+        AT and w must already have the shapes (n, m_all) and (n,). Results are in
+        ``forces`` (all cables, 0 for inactive ones), ``residual``, ``rank`` and ``cond``.
+
+        # called from the 2 kHz tick
+        """
+        self.AT[...] = AT
+        self.w[...] = w
+        return self._fn(self._ref, mode)
+
+    @property
+    def rank(self) -> int:
+        return self._problem.rank
+
+    @property
+    def cond(self) -> float:
+        return self._problem.cond

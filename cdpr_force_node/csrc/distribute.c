@@ -1,0 +1,421 @@
+/*
+ * Compiled twin of the 2 kHz force-distribution path (cdpr_force_node.distribution).
+ *
+ * The numpy modules (solution_space, puncture, closed_form, nearest_corner) are the
+ * reference: they carry the derivations and equation numbers of Boumann & Bruckmann 2020,
+ * and test/test_compiled.py holds this file to them and to the independent references.
+ * This file repeats the same steps in plain C because a cycle of ~30 small numpy calls
+ * costs ~1 us of interpreter overhead each, more than the arithmetic of a whole cycle.
+ *
+ * Conventions: A^T is n x m, row-major (AT[r*m + c]); A^T f = -w (eq. 3).
+ * No allocation, no global state: the caller owns every buffer. Loaded with ctypes.
+ */
+#include <math.h>
+#include <string.h>
+
+#define MAXN 6
+#define MAXM 20 /* 2^m corners; also bounds every stack array below */
+
+enum { PRODUCER_PUNCTURE = 0, PRODUCER_ICF = 1, PRODUCER_NC = 2 };
+enum { MODE_AUTO = 0, MODE_NC = 1, MODE_FEASIBLE = 2 };
+enum { FEAS_PUNCTURE = 0, FEAS_ICF = 1 };
+enum { NOT_FOUND = -1, BAD_VALUES = -2, BAD_SIZES = -3 };
+
+static double clip(double x, double lo, double hi) { return x < lo ? lo : (x > hi ? hi : x); }
+
+/* Cyclic Jacobi eigen-decomposition of the symmetric n x n matrix S (destroyed):
+ * S = V diag(lam) V^T, eigenvectors in the columns of V. Accurate to rounding for the
+ * small, well-scaled Gram matrices here; numpy's eigh in the reference. */
+static void jacobi_eig(int n, double *S, double *V, double *lam) {
+    for (int i = 0; i < n * n; ++i) V[i] = 0.0;
+    for (int i = 0; i < n; ++i) V[i * n + i] = 1.0;
+    for (int sweep = 0; sweep < 64; ++sweep) {
+        double off = 0.0, diag = 0.0;
+        for (int p = 0; p < n; ++p) {
+            diag += S[p * n + p] * S[p * n + p];
+            for (int q = p + 1; q < n; ++q) off += S[p * n + q] * S[p * n + q];
+        }
+        if (off <= 1e-34 * diag || off == 0.0) break;
+        for (int p = 0; p < n; ++p) {
+            for (int q = p + 1; q < n; ++q) {
+                double apq = S[p * n + q];
+                if (apq == 0.0) continue;
+                double theta = (S[q * n + q] - S[p * n + p]) / (2.0 * apq);
+                double t = (theta >= 0.0 ? 1.0 : -1.0) / (fabs(theta) + sqrt(theta * theta + 1.0));
+                double c = 1.0 / sqrt(t * t + 1.0), s = t * c;
+                for (int k = 0; k < n; ++k) { /* S J */
+                    double skp = S[k * n + p], skq = S[k * n + q];
+                    S[k * n + p] = c * skp - s * skq;
+                    S[k * n + q] = s * skp + c * skq;
+                }
+                for (int k = 0; k < n; ++k) { /* J^T (S J) */
+                    double spk = S[p * n + k], sqk = S[q * n + k];
+                    S[p * n + k] = c * spk - s * sqk;
+                    S[q * n + k] = s * spk + c * sqk;
+                }
+                for (int k = 0; k < n; ++k) {
+                    double vkp = V[k * n + p], vkq = V[k * n + q];
+                    V[k * n + p] = c * vkp - s * vkq;
+                    V[k * n + q] = s * vkp + c * vkq;
+                }
+            }
+        }
+    }
+    for (int i = 0; i < n; ++i) lam[i] = S[i * n + i];
+}
+
+/* The Gram factor of solution_space.gram_factor: (A^T A)^+ (Gp, n x n), its square-root
+ * form Wh (rank x n, Wh^T Wh = Gp, used for corner distances), the rank and cond(A^T). */
+typedef struct {
+    double Gp[MAXN * MAXN];
+    double Wh[MAXN * MAXN];
+    int rank;
+    double cond;
+} gram_t;
+
+static void gram_factor(int n, int m, const double *A, double rank_tol, gram_t *g) {
+    double S[MAXN * MAXN], Q[MAXN * MAXN], lam[MAXN];
+    for (int i = 0; i < n; ++i)
+        for (int j = i; j < n; ++j) {
+            double s = 0.0;
+            for (int c = 0; c < m; ++c) s += A[i * m + c] * A[j * m + c];
+            S[i * n + j] = S[j * n + i] = s;
+        }
+    jacobi_eig(n, S, Q, lam);
+    double lmin = lam[0], lmax = lam[0];
+    for (int i = 1; i < n; ++i) {
+        if (lam[i] < lmin) lmin = lam[i];
+        if (lam[i] > lmax) lmax = lam[i];
+    }
+    double floor = rank_tol * rank_tol * lmax; /* lambda = sigma^2 */
+    g->cond = lmin > 0.0 ? sqrt(lmax / lmin) : INFINITY;
+    g->rank = 0;
+    memset(g->Gp, 0, sizeof g->Gp);
+    for (int k = 0; k < n; ++k) {
+        if (!(lmax > 0.0 && lam[k] > floor)) continue;
+        double inv = 1.0 / lam[k], isq = 1.0 / sqrt(lam[k]);
+        for (int i = 0; i < n; ++i) {
+            g->Wh[g->rank * n + i] = Q[i * n + k] * isq;
+            for (int j = 0; j < n; ++j) g->Gp[i * n + j] += Q[i * n + k] * Q[j * n + k] * inv;
+        }
+        g->rank++;
+    }
+}
+
+/* y = Gp v */
+static void gmul(int n, const double *Gp, const double *v, double *y) {
+    for (int i = 0; i < n; ++i) {
+        double s = 0.0;
+        for (int j = 0; j < n; ++j) s += Gp[i * n + j] * v[j];
+        y[i] = s;
+    }
+}
+
+/* f0 = -A^{+T} w (eq. 5). */
+static void min_norm_forces(int n, int m, const double *A, const double *w, const double *Gp,
+                            double *f0) {
+    double y[MAXN];
+    gmul(n, Gp, w, y);
+    for (int c = 0; c < m; ++c) {
+        double s = 0.0;
+        for (int r = 0; r < n; ++r) s += A[r * m + c] * y[r];
+        f0[c] = -s;
+    }
+}
+
+/* closed_form.improved_closed_form (Pott 2013): fix the most violated cable at its bound,
+ * downdate (A^T A)^-1 by Sherman-Morrison, repeat; at most r + 1 passes. */
+static int improved_closed_form(int n, int m, const double *A, const double *w,
+                                const double *lo, const double *hi, const gram_t *g,
+                                double f_tol, double *f) {
+    if (g->rank < n) return 0;
+    double Gp[MAXN * MAXN], weff[MAXN], v[MAXN], y[MAXN], fF[MAXM];
+    int freeidx[MAXM], nf = m;
+    memcpy(Gp, g->Gp, sizeof Gp);
+    memcpy(weff, w, (size_t)n * sizeof *w);
+    for (int c = 0; c < m; ++c) freeidx[c] = c;
+    for (int it = 0; it < m - n + 1; ++it) {
+        memcpy(v, weff, (size_t)n * sizeof *v);
+        for (int j = 0; j < nf; ++j) {
+            int c = freeidx[j];
+            double fm = 0.5 * (lo[c] + hi[c]);
+            for (int r = 0; r < n; ++r) v[r] += A[r * m + c] * fm;
+        }
+        gmul(n, Gp, v, y);
+        int kbest = 0, at_low = 0;
+        double vbest = -INFINITY;
+        for (int j = 0; j < nf; ++j) {
+            int c = freeidx[j];
+            double s = 0.0;
+            for (int r = 0; r < n; ++r) s += A[r * m + c] * y[r];
+            fF[j] = 0.5 * (lo[c] + hi[c]) - s;
+            double low = lo[c] - fF[j], high = fF[j] - hi[c];
+            double viol = low > high ? low : high;
+            if (viol > vbest) { /* first maximum, as numpy's argmax */
+                vbest = viol;
+                kbest = j;
+                at_low = low > high;
+            }
+        }
+        if (vbest <= f_tol) {
+            for (int j = 0; j < nf; ++j) f[freeidx[j]] = clip(fF[j], lo[freeidx[j]], hi[freeidx[j]]);
+            return 1;
+        }
+        if (nf <= n) return 0;
+        int k = freeidx[kbest];
+        double bound = at_low ? lo[k] : hi[k], a[MAXN], Ga[MAXN], aGa = 0.0;
+        for (int r = 0; r < n; ++r) a[r] = A[r * m + k];
+        gmul(n, Gp, a, Ga);
+        for (int r = 0; r < n; ++r) aGa += a[r] * Ga[r];
+        double denom = 1.0 - aGa;
+        if (denom <= 1e-12) return 0; /* the remaining cables would lose rank */
+        for (int i = 0; i < n; ++i)
+            for (int j = 0; j < n; ++j) Gp[i * n + j] += Ga[i] * Ga[j] / denom;
+        f[k] = bound;
+        for (int r = 0; r < n; ++r) weff[r] += a[r] * bound;
+        for (int j = kbest; j < nf - 1; ++j) freeidx[j] = freeidx[j + 1];
+        nf--;
+    }
+    return 0;
+}
+
+/* puncture.puncture_r1: S is the line f0 + lambda h; the box cuts it to [lambda_lo,
+ * lambda_hi] (eq. 9) and the point nearest f0 is the puncture point. h is taken as the
+ * column of the kernel projector I - A (A^T A)^-1 A^T with the largest diagonal
+ * (>= 1/m, so it never cancels); the reference uses cofactors; both span ker A^T. */
+static int puncture_r1(int n, int m, const double *A, const double *f0, const double *lo,
+                       const double *hi, const gram_t *g, double f_tol, double *f) {
+    double B[MAXN * MAXM], h[MAXM];
+    for (int i = 0; i < n; ++i)
+        for (int c = 0; c < m; ++c) {
+            double s = 0.0;
+            for (int j = 0; j < n; ++j) s += g->Gp[i * n + j] * A[j * m + c];
+            B[i * m + c] = s; /* (A^T A)^-1 A^T */
+        }
+    int k = 0;
+    double pmax = -INFINITY;
+    for (int c = 0; c < m; ++c) {
+        double s = 0.0;
+        for (int r = 0; r < n; ++r) s += A[r * m + c] * B[r * m + c];
+        if (1.0 - s > pmax) pmax = 1.0 - s, k = c;
+    }
+    double hmax = 0.0;
+    for (int c = 0; c < m; ++c) {
+        double s = 0.0;
+        for (int r = 0; r < n; ++r) s += A[r * m + c] * B[r * m + k];
+        h[c] = (c == k ? 1.0 : 0.0) - s;
+        if (fabs(h[c]) > hmax) hmax = fabs(h[c]);
+    }
+    double lam_lo = -INFINITY, lam_hi = INFINITY;
+    for (int c = 0; c < m; ++c) {
+        if (fabs(h[c]) > 1e-12 * hmax) {
+            double a = (lo[c] - f0[c]) / h[c], b = (hi[c] - f0[c]) / h[c];
+            if (a > b) { double t = a; a = b; b = t; }
+            if (a > lam_lo) lam_lo = a;
+            if (b < lam_hi) lam_hi = b;
+        } else if (f0[c] < lo[c] - f_tol || f0[c] > hi[c] + f_tol) {
+            return 0; /* a cable that S does not move must already be within its bounds */
+        }
+    }
+    if (lam_lo > lam_hi + f_tol / hmax) return 0;
+    double lam = lam_lo > 0.0 ? lam_lo : 0.0;
+    if (lam > lam_hi) lam = lam_hi;
+    for (int c = 0; c < m; ++c) f[c] = clip(f0[c] + lam * h[c], lo[c], hi[c]);
+    return 1;
+}
+
+/* puncture.puncture_from_factor: f0 if it is in the box, else the entry point of the
+ * segment from f0 towards an inner point (exact on the line S for r = 1). */
+static int puncture(int n, int m, const double *A, const double *w, const double *lo,
+                    const double *hi, const gram_t *g, double f_tol, double *f) {
+    if (g->rank < n) return 0;
+    double f0[MAXM], fin[MAXM];
+    min_norm_forces(n, m, A, w, g->Gp, f0);
+    int inside = 1;
+    for (int c = 0; c < m; ++c)
+        if (f0[c] < lo[c] - f_tol || f0[c] > hi[c] + f_tol) inside = 0;
+    if (inside) {
+        for (int c = 0; c < m; ++c) f[c] = clip(f0[c], lo[c], hi[c]);
+        return 1;
+    }
+    int r = m - n;
+    if (r <= 0) return 0;
+    if (r == 1) return puncture_r1(n, m, A, f0, lo, hi, g, f_tol, f);
+    if (!improved_closed_form(n, m, A, w, lo, hi, g, f_tol, fin)) return 0;
+    double s = 0.0; /* puncture_parameter: slab entry, clipped to [0, 1] */
+    for (int c = 0; c < m; ++c) {
+        double d = fin[c] - f0[c];
+        if (f0[c] < lo[c]) {
+            double t = (lo[c] - f0[c]) / d;
+            if (t > s) s = t;
+        } else if (f0[c] > hi[c]) {
+            double t = (hi[c] - f0[c]) / d;
+            if (t > s) s = t;
+        }
+    }
+    if (s > 1.0) s = 1.0;
+    for (int c = 0; c < m; ++c) f[c] = clip(f0[c] + s * (fin[c] - f0[c]), lo[c], hi[c]);
+    return 1;
+}
+
+/* g_j / g_max = (d_min^2 / d_j^2)^(p/2), by squaring when p/2 is a small integer (the
+ * usual p = 2, 4, 20, ...), which is exact to rounding and ~10x cheaper than pow. */
+static double corner_weight(double ratio, double half_p, int int_half_p) {
+    if (int_half_p > 0) {
+        double r = 1.0, b = ratio;
+        for (unsigned e = (unsigned)int_half_p; e; e >>= 1) {
+            if (e & 1u) r *= b;
+            b *= b;
+        }
+        return r;
+    }
+    return half_p == 0.5 ? sqrt(ratio) : pow(ratio, half_p);
+}
+
+#define LOW_BITS 6 /* corners are visited in rows of 2^LOW_BITS */
+
+/* nearest_corner (eqs. 11-13): d_j^2 = |Wh e_j|^2 with e_j = A^T F_E,j + w (no projection
+ * onto S, algorithms.md §2). Corner j = (h << L) | l: the low L cables' 2^L patterns are
+ * tabulated once (P), the high cables' patterns h are visited in Gray-code order so each
+ * row adds or removes one column u_i = Wh a_i (f_max,i - f_min,i) (re-anchored every 64
+ * rows so rounding cannot accumulate), and a row of 2^L distances is a short loop the
+ * compiler vectorises. Weights: the softmax of -p log d_j shifted by its maximum, i.e.
+ * (d_min^2 / d_j^2)^(p/2); corners below 2^-60 of the largest weight cannot change a
+ * float64 sum and are skipped. f_i = f_min,i + (f_max,i - f_min,i) sum_{j: i in j} g_j / G
+ * (eq. 13), summed per row (high cables) and per column (low cables). d2 holds 2^m. */
+static void nearest_corner(int n, int m, const double *A, const double *w, const double *lo,
+                           const double *hi, const gram_t *g, double p, double d_tol_sq,
+                           double *d2, double *f) {
+    const int k = g->rank, L = m < LOW_BITS ? m : LOW_BITS, NL = 1 << L;
+    const unsigned long NH = 1ul << (m - L);
+    double z0[MAXN], zh[MAXN], U[MAXN * MAXM], e0[MAXN], acc[MAXM];
+    double P[MAXN][1 << LOW_BITS], T[1 << LOW_BITS];
+    for (int r = 0; r < n; ++r) {
+        double s = w[r];
+        for (int c = 0; c < m; ++c) s += A[r * m + c] * lo[c];
+        e0[r] = s;
+    }
+    for (int q = 0; q < k; ++q) {
+        double s = 0.0;
+        for (int r = 0; r < n; ++r) s += g->Wh[q * n + r] * e0[r];
+        z0[q] = zh[q] = s;
+        for (int c = 0; c < m; ++c) {
+            double u = 0.0;
+            for (int r = 0; r < n; ++r) u += g->Wh[q * n + r] * A[r * m + c];
+            U[q * m + c] = u * (hi[c] - lo[c]);
+        }
+        P[q][0] = 0.0;
+        for (int l = 1; l < NL; ++l) P[q][l] = P[q][l & (l - 1)] + U[q * m + __builtin_ctz(l)];
+    }
+    double dmin = INFINITY;
+    unsigned long gray = 0;
+    for (unsigned long j = 0; j < NH; ++j) {
+        if (j) {
+            int bit = __builtin_ctzl(j), col = L + bit;
+            gray ^= 1ul << bit;
+            if ((j & 63ul) == 0) {
+                for (int q = 0; q < k; ++q) {
+                    double s = z0[q];
+                    for (unsigned long b = gray; b; b &= b - 1) s += U[q * m + L + __builtin_ctzl(b)];
+                    zh[q] = s;
+                }
+            } else if ((gray >> bit) & 1ul) {
+                for (int q = 0; q < k; ++q) zh[q] += U[q * m + col];
+            } else {
+                for (int q = 0; q < k; ++q) zh[q] -= U[q * m + col];
+            }
+        }
+        double *row = d2 + (gray << L);
+        for (int l = 0; l < NL; ++l) row[l] = 0.0;
+        for (int q = 0; q < k; ++q) {
+            const double zq = zh[q], *Pq = P[q];
+            for (int l = 0; l < NL; ++l) {
+                double t = zq + Pq[l];
+                row[l] += t * t;
+            }
+        }
+        for (int l = 0; l < NL; ++l) dmin = row[l] < dmin ? row[l] : dmin;
+    }
+    const int on_s = dmin <= d_tol_sq || dmin == 0.0; /* corners on S share all the weight */
+    const double half_p = 0.5 * p, cut = dmin * exp(83.17766166719343 / p); /* 2^(120/p) */
+    const int int_half_p = half_p == floor(half_p) && half_p <= 1024.0 ? (int)half_p : 0;
+    double total = 0.0;
+    for (int c = 0; c < m; ++c) acc[c] = 0.0;
+    for (int l = 0; l < NL; ++l) T[l] = 0.0;
+    for (unsigned long h = 0; h < NH; ++h) {
+        const double *row = d2 + (h << L);
+        double Sh = 0.0;
+        for (int l = 0; l < NL; ++l) {
+            double gj;
+            if (on_s)
+                gj = row[l] <= d_tol_sq || row[l] == 0.0 ? 1.0 : 0.0;
+            else
+                gj = row[l] > cut ? 0.0 : corner_weight(dmin / row[l], half_p, int_half_p);
+            Sh += gj;
+            T[l] += gj;
+        }
+        total += Sh;
+        for (unsigned long b = h; b; b &= b - 1) acc[L + __builtin_ctzl(b)] += Sh;
+    }
+    for (int l = 1; l < NL; ++l)
+        for (unsigned b = (unsigned)l; b; b &= b - 1) acc[__builtin_ctz(b)] += T[l];
+    for (int c = 0; c < m; ++c) f[c] = clip(lo[c] + (hi[c] - lo[c]) * (acc[c] / total), lo[c], hi[c]);
+}
+
+/* One problem, as the Python side lays it out once per configuration (compiled.py). */
+typedef struct {
+    int n, m_all, m, feasible_method;
+    const double *AT_all; /* n x m_all, A^T of all cables */
+    const double *w;      /* n */
+    const int *idx;       /* m active cables */
+    const double *lo, *hi;
+    double p, f_tol, d_tol_sq, rank_tol;
+    double *d2, *f_out, *res_out;
+    int rank;
+    double cond;
+} cdpr_problem_t;
+
+/*
+ * One cycle of ForceDistributor.compute on the active cables of P.
+ *
+ * mode: MODE_AUTO (feasible method, else nearest corner), MODE_NC, MODE_FEASIBLE.
+ * f_tol: feasibility tolerance [N]; d_tol_sq: on-S threshold [N^2].
+ * Writes f_out (m_all forces, 0 for inactive cables), res_out = A^T f + w (n), rank, cond.
+ * Returns the producer (PRODUCER_*), NOT_FOUND (MODE_FEASIBLE found nothing),
+ * BAD_VALUES (NaN/Inf in A^T or w) or BAD_SIZES.
+ */
+int cdpr_run(cdpr_problem_t *P, int mode) {
+    const int n = P->n, m = P->m, m_all = P->m_all;
+    if (n < 1 || n > MAXN || m < 1 || m > MAXM || m > m_all) return BAD_SIZES;
+    for (int i = 0; i < n * m_all; ++i)
+        if (!isfinite(P->AT_all[i])) return BAD_VALUES;
+    for (int i = 0; i < n; ++i)
+        if (!isfinite(P->w[i])) return BAD_VALUES;
+    double A[MAXN * MAXM], f[MAXM];
+    for (int r = 0; r < n; ++r)
+        for (int c = 0; c < m; ++c) A[r * m + c] = P->AT_all[r * m_all + P->idx[c]];
+    gram_t g;
+    gram_factor(n, m, A, P->rank_tol, &g);
+    P->rank = g.rank;
+    P->cond = g.cond;
+    int producer = -1;
+    if (mode != MODE_NC) {
+        int icf = P->feasible_method == FEAS_ICF;
+        int found = icf ? improved_closed_form(n, m, A, P->w, P->lo, P->hi, &g, P->f_tol, f)
+                        : puncture(n, m, A, P->w, P->lo, P->hi, &g, P->f_tol, f);
+        if (found) producer = icf ? PRODUCER_ICF : PRODUCER_PUNCTURE;
+    }
+    if (producer < 0) {
+        if (mode == MODE_FEASIBLE) return NOT_FOUND;
+        nearest_corner(n, m, A, P->w, P->lo, P->hi, &g, P->p, P->d_tol_sq, P->d2, f);
+        producer = PRODUCER_NC;
+    }
+    for (int c = 0; c < m_all; ++c) P->f_out[c] = 0.0;
+    for (int c = 0; c < m; ++c) P->f_out[P->idx[c]] = f[c];
+    for (int r = 0; r < n; ++r) {
+        double s = P->w[r];
+        for (int c = 0; c < m; ++c) s += A[r * m + c] * f[c];
+        P->res_out[r] = s;
+    }
+    return producer;
+}

@@ -1,0 +1,104 @@
+"""The compiled kernel's own concerns: its rank test and condition number against numpy's
+SVD, its fallback to the numpy path when it is missing or the robot does not fit, and
+input checks on its entry points. (Its results are checked against the independent
+references by test_nearest_corner, test_puncture and test_distributor, which run on both
+backends.)"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from strategies import make_problem
+
+from cdpr_force_node import compiled
+from cdpr_force_node.distribution import (
+    Backend,
+    DistributorConfig,
+    ForceDistributor,
+    Method,
+    Producer,
+)
+from cdpr_force_node.errors import InputError
+
+
+def _compiled(n, lo, hi, **cfg) -> ForceDistributor:
+    return ForceDistributor(n, lo, hi, DistributorConfig(backend=Backend.COMPILED, **cfg))
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**31),
+    n=st.sampled_from([1, 2, 3, 6]),
+    m=st.integers(1, 12),
+    drop=st.integers(0, 3),
+)
+def test_rank_and_condition_number_equal_numpy_svd(seed, n, m, drop):
+    """Including exactly rank-deficient A^T: rows replaced by combinations of others."""
+    rng = np.random.default_rng(seed)
+    AT = rng.normal(size=(n, m))
+    for k in range(min(drop, n - 1)):
+        AT[k] = rng.normal() * AT[-1] + (rng.normal() * AT[-2] if n > 2 else 0.0)
+    lo, hi = np.full(m, 1.0), np.full(m, 100.0)
+    res = _compiled(n, lo, hi).compute(AT, -AT @ np.full(m, 50.0))
+    s = np.linalg.svd(AT, compute_uv=False)
+    assert res.rank == int(np.sum(s > 1e-6 * s[0])) == np.linalg.matrix_rank(AT, tol=1e-6 * s[0])
+    kernel = _compiled(n, lo, hi)._kernel
+    kernel.run(AT, np.zeros(n), compiled.KernelMode.FEASIBLE)
+    cond = s[0] / s[-1] if s.size == n and s[-1] > 1e-300 else np.inf
+    if res.rank == n and cond < 1e6:
+        assert kernel.cond == pytest.approx(cond, rel=1e-6)
+    else:
+        assert kernel.cond > 1e6
+
+
+def test_compiled_and_numpy_agree_on_the_shipped_robot_sizes():
+    """Both backends on the same problems: same producer, forces within 1e-9 f_max."""
+    for k in range(300):
+        n = (2, 3, 6)[k % 3]
+        pr = make_problem(77_000 + k, n, n + k % 5, 0.4)
+        for method in (Method.AUTO, Method.NEAREST_CORNER):
+            a = _compiled(n, pr.lo, pr.hi, method=method).compute(pr.AT, pr.w)
+            cfg = DistributorConfig(method=method, backend=Backend.NUMPY)
+            b = ForceDistributor(n, pr.lo, pr.hi, cfg).compute(pr.AT, pr.w)
+            assert a.producer is b.producer and a.status == b.status and a.rank == b.rank
+            np.testing.assert_allclose(a.forces, b.forces, rtol=0, atol=1e-9 * pr.hi.max())
+
+
+def test_missing_library_falls_back_to_numpy_and_says_why(monkeypatch):
+    monkeypatch.setattr(compiled, "_lib", None)
+    monkeypatch.setattr(compiled, "_why", "_distribute.so is not built (test)")
+    d = ForceDistributor(2, np.full(4, 5.0), np.full(4, 150.0))
+    assert d.backend is Backend.NUMPY and "not built (test)" in d.backend_note
+    pr = make_problem(3, 2, 4)
+    assert d.compute(pr.AT, pr.w).forces.shape == (4,)
+    with pytest.raises(InputError, match=r"backend 'compiled' unavailable: .*not built"):
+        _compiled(2, np.full(4, 5.0), np.full(4, 150.0))
+
+
+def test_robots_beyond_the_kernel_limits_run_on_numpy():
+    big = ForceDistributor(2, np.full(21, 5.0), np.full(21, 150.0))
+    assert big.backend is Backend.NUMPY and "limits" in big.backend_note
+    with pytest.raises(InputError, match="limits"):
+        _compiled(7, np.full(8, 5.0), np.full(8, 150.0))
+    assert ForceDistributor(6, np.full(20, 5.0), np.full(20, 150.0)).backend is Backend.COMPILED
+
+
+def test_slack_qp_method_needs_no_kernel_and_auto_qp_uses_it_for_the_feasible_stage():
+    lo, hi = np.full(4, 5.0), np.full(4, 150.0)
+    assert ForceDistributor(2, lo, hi, DistributorConfig(method="slack_qp")).backend == "numpy"
+    d = ForceDistributor(2, lo, hi, DistributorConfig(method="auto_qp"))
+    assert d.backend is Backend.COMPILED
+    pr = make_problem(11, 2, 4, spread=2.0)  # far outside: the QP takes over
+    res = d.compute(pr.AT, pr.w)
+    assert res.producer is Producer.SLACK_QP and not res.wrench_met
+
+
+@pytest.mark.parametrize("backend", ["compiled", "numpy"])
+def test_feasible_forces_checks_its_inputs(backend):
+    d = ForceDistributor(2, np.full(4, 5.0), np.full(4, 150.0), DistributorConfig(backend=backend))
+    with pytest.raises(InputError, match="expected A"):
+        d.feasible_forces(np.ones(4), np.zeros(2))
+    with pytest.raises(InputError, match="NaN"):
+        d.feasible_forces(np.full((2, 4), np.nan), np.zeros(2))
