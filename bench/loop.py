@@ -31,6 +31,8 @@ from cdpr_tools.procs import ROOT, NodeProcess, free_domain_id
 
 PARAMS = ROOT / "config/params/paper_r2_rescue.yaml"
 CANDIDATES = {
+    "inline+events+fifo": ("inline", "events"),
+    "inline+events": ("inline", "events"),
     "thread+events+fifo": ("thread", "events"),
     "thread+events": ("thread", "events"),
     "timer+events": ("timer", "events"),

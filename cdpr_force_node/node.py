@@ -36,7 +36,7 @@ from .errors import CdprError
 from .params import FORCE_PARAMS, ForceParams, make_distributor, robot_defaults
 from .robot import RobotModel, load_robot, resolve_robot_file
 
-__all__ = ["ForceNode", "check_values", "main", "pose_from_state"]
+__all__ = ["ForceNode", "PhaseLock", "check_values", "main", "pose_from_state"]
 
 _METHOD_NAMES = {p: p.name.lower() for p in Producer}
 
@@ -89,6 +89,49 @@ def check_values(values: dict[str, Any], robot: RobotModel, specs: dict) -> str 
     return None
 
 
+# Callbacks are served until this long before a deadline: a state callback (taking and
+# converting a PlatformState) takes ~40 us here.
+_CALLBACK_MARGIN = 150e-6
+
+
+class PhaseLock:
+    """Aligns a fixed-period loop with a slower state stream, so that the first cycle
+    after each new state runs ``margin`` seconds after the state arrived.
+
+    A free-running 2 kHz loop on a 1 kHz stream lets a state wait 0..500 us (uniformly)
+    before a cycle picks it up. Each first use measures that wait e; the deadlines then
+    move by a fraction of (margin - e), at most ``max_step`` periods per state, so the
+    period changes by a few microseconds only and a lone late state cannot yank the loop.
+    States that come every cycle (as fast as the loop) leave the phase alone.
+    """
+
+    GAIN = 0.2
+    MAX_STEP = 0.04  # periods per state
+
+    def __init__(self, margin: float) -> None:
+        self.margin = margin
+        self._last = None  # the state of the previous cycle
+        self._new_last_cycle = False
+
+    def shift(self, state: tuple | None, t_cycle: float, period: float) -> float:
+        """Deadline shift [s] after a cycle at t_cycle (monotonic) that used ``state``
+        (the force node's latest_state tuple; state[3] is its arrival time).
+
+        # called from the 2 kHz tick
+        """
+        new = state is not None and state is not self._last
+        fast = new and self._new_last_cycle  # a new state in consecutive cycles
+        self._last, self._new_last_cycle = state, new
+        if not new or fast or self.margin <= 0.0:
+            return 0.0
+        wait = t_cycle - state[3]
+        if not 0.0 <= wait <= period:
+            return 0.0  # a state that waited longer than a period is not ours to fix
+        step = self.GAIN * (self.margin - wait)
+        limit = self.MAX_STEP * period
+        return min(max(step, -limit), limit)
+
+
 class _Snapshot(NamedTuple):
     params: ForceParams
     distributor: ForceDistributor
@@ -138,6 +181,7 @@ class ForceNode(Node):
         self._stats = _Stats()
         # The 2 kHz loop sees each 1 kHz state twice: the forces of a state are computed once.
         self._cache: tuple | None = None
+        self._tick_state: tuple | None = None  # the state the last cycle used
         self._stale = True
         self._last_producer = Producer.SAFE_HOLD
         self._warn_t = 0.0
@@ -154,7 +198,10 @@ class ForceNode(Node):
         self.pub_diag = self.create_publisher(
             DiagnosticArray, topics.DIAGNOSTICS.name, topics.DIAGNOSTICS.qos
         )
-        self.create_subscription(PlatformState, topics.STATE.name, self._on_state, topics.STATE.qos)
+        self._state_sub = self.create_subscription(
+            PlatformState, topics.STATE.name, self._on_state, topics.STATE.qos
+        )
+        self._take_in_tick = values["loop_mode"] == "inline"
         self.create_subscription(
             CableBreak, topics.CABLE_BREAK.name, self._on_break, topics.CABLE_BREAK.qos
         )
@@ -170,12 +217,12 @@ class ForceNode(Node):
         self._timer = None
         if values["loop_mode"] == "timer":
             self._timer = self.create_timer(1.0 / self.rt_params.control_rate, self.tick)
-        else:
+        elif values["loop_mode"] == "thread":
             self._thread = threading.Thread(target=self._loop, name="cdpr_force_loop", daemon=True)
         self.get_logger().info(
             f"robot {self.robot.name}: n={self.robot.n}, m={self.robot.m}, "
             f"method={values['method']}, {self.rt_params.control_rate:.0f} Hz "
-            f"({values['loop_mode']} loop)"
+            f"({values['loop_mode']} loop), distribution: {self.distributor.backend_note}"
         )
 
     def start(self) -> None:
@@ -244,15 +291,22 @@ class ForceNode(Node):
             self.get_logger().warn(text)
 
     # ---- the real-time path -----------------------------------------------------------
-    def _loop(self) -> None:
-        """Dedicated loop thread with absolute deadlines (no drift, no catch-up bursts)."""
+    def _realtime(self) -> None:
         prio = int(self.get_parameter("fifo_priority").value)
         if prio > 0:
             try:  # pid 0 from this thread: only the loop thread becomes real-time
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
             except (OSError, AttributeError) as err:
                 self.get_logger().warn(f"SCHED_FIFO {prio} not allowed ({err}); normal priority")
-        period = 1.0 / self.rt_params.control_rate
+
+    def spin_inline(self, executor: Any) -> None:
+        """loop_mode 'inline': the loop with absolute deadlines, phase-locked to the state
+        stream (PhaseLock), serving the executor's callbacks (states, breaks, parameters,
+        diagnostics) in the time left before each deadline, all in the calling thread.
+        With no second Python thread, the loop never waits for the GIL after a sleep.
+        """
+        self._realtime()
+        lock = PhaseLock(float(self.get_parameter("state_sync").value))
         deadline = time.monotonic()
         while self._running and rclpy.ok(context=self.context):
             try:
@@ -262,7 +316,29 @@ class ForceNode(Node):
                     raise
                 return  # shutting down: the publishers' context is gone
             period = 1.0 / self.rt_params.control_rate
-            deadline += period
+            deadline += period + lock.shift(self._tick_state, self._stats.last_t, period)
+            while (left := deadline - time.monotonic()) > _CALLBACK_MARGIN:
+                executor.spin_once(timeout_sec=left - _CALLBACK_MARGIN)
+            if left > 0:
+                time.sleep(left)
+            elif left < -period:  # far behind: resynchronise instead of bursting
+                deadline = time.monotonic()
+
+    def _loop(self) -> None:
+        """loop_mode 'thread': dedicated loop thread with absolute deadlines (no drift, no
+        catch-up bursts), phase-locked to the state stream (see PhaseLock)."""
+        self._realtime()
+        lock = PhaseLock(float(self.get_parameter("state_sync").value))
+        deadline = time.monotonic()
+        while self._running and rclpy.ok(context=self.context):
+            try:
+                self.tick()
+            except RCLError:
+                if rclpy.ok(context=self.context):
+                    raise
+                return  # shutting down: the publishers' context is gone
+            period = 1.0 / self.rt_params.control_rate
+            deadline += period + lock.shift(self._tick_state, self._stats.last_t, period)
             delay = deadline - time.monotonic()
             if delay > 0:
                 time.sleep(delay)
@@ -281,7 +357,10 @@ class ForceNode(Node):
     def tick(self) -> None:
         """One control cycle. # called from the 2 kHz tick"""
         t0 = time.monotonic()
+        if self._take_in_tick:
+            self._take_states()
         state = self.latest_state  # read once: the breaks and the forces see the same state
+        self._tick_state = state
         snap = self._adopt(state)
         params, dist = snap.params, snap.distributor
         stale = state is None or (t0 - state[3]) > params.stale_timeout
@@ -299,6 +378,18 @@ class ForceNode(Node):
         compute = time.monotonic() - t0
         self._publish(res, w, compute, state, snap)
         self._account(t0, compute, res.producer)
+
+    def _take_states(self) -> None:
+        """Read the state subscription directly at the start of the cycle (read, update,
+        write: the freshest state, whatever the executor's schedule); inline mode only,
+        where the executor runs in this same thread.
+
+        # called from the 2 kHz tick
+        """
+        handle = self._state_sub.handle
+        with handle:
+            while (taken := handle.take_message(PlatformState, False)) is not None:
+                self._on_state(taken[0])
 
     def _adopt(self, state: tuple | None) -> _Snapshot:
         """Swap in a new parameter snapshot and apply cable breaks, at the cycle boundary.
@@ -382,6 +473,7 @@ class ForceNode(Node):
             KeyValue(key="max_period_s", value=f"{st.max_period:.6f}"),
             KeyValue(key="mean_compute_s", value=f"{mean_compute:.6f}"),
             KeyValue(key="method", value=_METHOD_NAMES[self._last_producer]),
+            KeyValue(key="backend", value=self.distributor.backend_note),
             KeyValue(key="stale_state", value=str(self._stale).lower()),
             KeyValue(key="broken_cables", value=str(sorted(self._broken))),
         ]
@@ -408,6 +500,9 @@ def main(args: list[str] | None = None) -> int:
         else:
             executor = SingleThreadedExecutor()
         executor.add_node(node)
+        if node.get_parameter("loop_mode").value == "inline":
+            node.spin_inline(executor)
+            return code
         node.start()
         # EventsExecutor.spin() of the Jazzy 7.1.5 wheel runs no callbacks here; spin_once does.
         while rclpy.ok(context=node.context):

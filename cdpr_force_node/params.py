@@ -11,15 +11,16 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .distribution import DistributorConfig, FeasibleMethod, ForceDistributor, Method
+from .distribution import Backend, DistributorConfig, FeasibleMethod, ForceDistributor, Method
 from .robot import RobotModel
 from .wrench import FieldGains
 
-__all__ = ["FEASIBLE_METHODS", "FORCE_PARAMS", "LOOP_MODES", "METHODS", "ForceParams"]
+__all__ = ["BACKENDS", "FEASIBLE_METHODS", "FORCE_PARAMS", "LOOP_MODES", "METHODS", "ForceParams"]
 
 METHODS = tuple(m.value for m in Method)
+BACKENDS = tuple(b.value for b in Backend)
 FEASIBLE_METHODS = tuple(m.value for m in FeasibleMethod)
-LOOP_MODES = ("thread", "timer")
+LOOP_MODES = ("inline", "thread", "timer")
 
 
 @dataclass(frozen=True)
@@ -54,6 +55,7 @@ class ForceParams:
                 p=float(v["p"]),
                 D1=float(v["qp_D1"]),
                 D2=float(v["qp_D2"]),
+                backend=Backend(v["backend"]),
             ),
             f_min=float(v["f_min"]),
             f_max=float(v["f_max"]),
@@ -90,11 +92,20 @@ def _spec():  # built lazily so the maths package does not import rclpy at impor
           "empty: the package's paper_r2_frame.yaml", unit="path", read_only=True),
         S("control_rate", "double", 2000.0, "force distribution rate", unit="Hz",
           low=1.0, high=10000.0),
-        S("loop_mode", "string", "thread", "'thread': dedicated loop with absolute deadlines; "
-          "'timer': an rclpy timer on the executor", choices=LOOP_MODES, read_only=True),
-        S("fifo_priority", "int", 0, "SCHED_FIFO priority of the control loop thread "
+        S("loop_mode", "string", "inline", "'inline': one thread runs the loop with absolute "
+          "deadlines and serves the executor's callbacks in the time left before each "
+          "deadline (no second Python thread contends for the GIL); 'thread': the loop in "
+          "its own thread, the executor in the main thread; 'timer': an rclpy timer on the "
+          "executor", choices=LOOP_MODES, read_only=True),
+        S("fifo_priority", "int", 0, "SCHED_FIFO priority of the control loop thread (inline: "
+          "the main thread) "
           "(0: normal scheduling; needs rtprio rights, falls back with a warning)", low=0,
           high=99, read_only=True),
+        S("state_sync", "double", 1.0e-4, "phase-lock the inline/thread loop to the state "
+          "stream: "
+          "the first cycle after a new state runs this long after its arrival (cuts the "
+          "state-to-setpoint latency; the period stays fixed); 0: free-running", unit="s",
+          low=0.0, high=0.01, read_only=True),
         S("executor", "string", "events", "rclpy executor for subscriptions and services",
           choices=("events", "single"), read_only=True),
         S("method", "string", "auto", "force distribution: auto = feasible method, nearest "
@@ -102,6 +113,9 @@ def _spec():  # built lazily so the maths package does not import rclpy at impor
           "always", choices=METHODS),
         S("feasible_method", "string", "puncture", "feasibility check and feasible solution "
           "used by auto/auto_qp", choices=FEASIBLE_METHODS),
+        S("backend", "string", "auto", "who computes the distribution: 'compiled' (the C "
+          "kernel, csrc/distribute.c), 'numpy' (the reference modules), 'auto' (compiled when "
+          "built and the robot fits: n <= 6, m <= 20)", choices=BACKENDS),
         S("p", "double", 20.0, "nearest-corner exponent p of g_j = (L/d_j)^p (eq. 12)",
           low=0.0, high=1.0e6, low_open=True),
         S("f_min", "double", 5.0, "minimum cable force (all cables); default: the robot "
