@@ -43,7 +43,8 @@ want=$(find msg_defs package.xml setup.py setup.cfg resource config launch cdpr_
   -type f 2>/dev/null \
   | sort | xargs cat | cat - <(echo "$want") | sha256sum | cut -c1-16)
 kernel=$(ls cdpr_force_node/_distribute*.so 2>/dev/null || true)
-if [ "$(cat install/.stamp 2>/dev/null)" != "$want" ] || [ -z "$kernel" ]; then
+if [ "$(cat install/.stamp 2>/dev/null)" != "$want" ] || [ -z "$kernel" ] \
+  || [ -n "$(find cdpr_force_node/csrc -newer "$kernel" -type f)" ]; then
   echo "[setup] colcon build"; mkdir -p log
   (
     export PATH="$VENV/bin:$PATH" VIRTUAL_ENV="$VENV"
