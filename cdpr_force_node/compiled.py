@@ -56,7 +56,6 @@ class _Problem(ctypes.Structure):
         ("f_out", _vp),
         ("res_out", _vp),
         ("rank", ctypes.c_int),
-        ("cond", _d),
     ]
 
 
@@ -80,7 +79,7 @@ def load() -> tuple[ctypes.CDLL | None, str]:
     except OSError as e:
         _why = f"cannot load {found[0]}: {e}"
         return None, _why
-    lib.cdpr_run.argtypes = [ctypes.POINTER(_Problem), ctypes.c_int]
+    lib.cdpr_run.argtypes = [ctypes.c_void_p, ctypes.c_int]  # the struct's address
     lib.cdpr_run.restype = ctypes.c_int
     _lib = lib
     return _lib, ""
@@ -136,14 +135,14 @@ class CompiledKernel:
             float(p), float(f_tol), float(d_tol_sq), float(rank_tol),
             *(a.ctypes.data for a in (self._d2, self.forces, self.residual)),
         )  # fmt: skip
-        self._ref = ctypes.byref(self._problem)
+        self._ref = ctypes.addressof(self._problem)
         self._fn = lib.cdpr_run
 
     def run(self, AT: FloatArray, w: FloatArray, mode: KernelMode) -> int:
         """One distribution: the producer code (Producer values), or NOT_FOUND / BAD_VALUES.
 
         AT and w must already have the shapes (n, m_all) and (n,). Results are in
-        ``forces`` (all cables, 0 for inactive ones), ``residual``, ``rank`` and ``cond``.
+        ``forces`` (all cables, 0 for inactive ones), ``residual`` and ``rank``.
 
         # called from the 2 kHz tick
         """
@@ -154,7 +153,3 @@ class CompiledKernel:
     @property
     def rank(self) -> int:
         return self._problem.rank
-
-    @property
-    def cond(self) -> float:
-        return self._problem.cond

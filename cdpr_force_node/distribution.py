@@ -100,7 +100,7 @@ class DistributorConfig:
     backend: Backend = Backend.AUTO
 
 
-@dataclass
+@dataclass(slots=True)
 class DistributionResult:
     """Outcome of one distribution call.
 
@@ -351,6 +351,8 @@ class ForceDistributor:
             d2 = _weights(cfg.D2, self.m, "D2")[idx]
             self._qp = SlackQP(self.n, idx.size, d1, d2)
         self._kernel = self._make_kernel()
+        self._kernel_mode = _KERNEL_MODE.get(cfg.method, _compiled.KernelMode.AUTO)
+        self._AT_shape, self._w_shape = (self.n, self.m), (self.n,)
 
     def _make_kernel(self) -> _compiled.CompiledKernel | None:
         cfg = self.config
@@ -414,15 +416,14 @@ class ForceDistributor:
 
         # called from the 2 kHz tick
         """
-        k, method = self._kernel, self.config.method
-        mode = _KERNEL_MODE[method]
-        code = k.run(AT, w, mode)
+        k = self._kernel
+        code = k.run(AT, w, self._kernel_mode)
         if code >= 0:
-            producer = Producer(code)
+            producer, rank = _PRODUCERS[code], k.rank
             met = producer is not Producer.NEAREST_CORNER
-            status = "ok" if met else self._infeasible_status(k.rank)
+            status = "ok" if met else self._infeasible_status(rank)
             return DistributionResult(
-                k.forces.copy(), producer, met, k.residual.copy(), status, k.rank
+                k.forces.copy(), producer, met, k.residual.copy(), status, rank
             )
         if code == _compiled.BAD_VALUES:
             raise InputError(_NON_FINITE)
@@ -437,7 +438,7 @@ class ForceDistributor:
     def _checked(self, AT: ArrayLike, w: ArrayLike) -> tuple[FloatArray, FloatArray]:
         # called from the 2 kHz tick
         AT, w = np.asarray(AT, dtype=float), np.asarray(w, dtype=float)
-        if AT.shape != (self.n, self.m) or w.shape != (self.n,):
+        if AT.shape != self._AT_shape or w.shape != self._w_shape:
             raise InputError(
                 f"expected A^T {(self.n, self.m)} and w ({self.n},), got {AT.shape} and {w.shape}"
             )
@@ -446,6 +447,7 @@ class ForceDistributor:
         return AT, w
 
     def _infeasible_status(self, rank: int) -> str:
+        # called from the 2 kHz tick
         if rank >= self.n:
             return "outside WFW"
         return "singular pose" if self._idx.size >= self.n else "fewer cables than DOF"
@@ -499,6 +501,8 @@ class ForceDistributor:
 
 
 _NON_FINITE = "A^T or w contains NaN or Inf"
+_PRODUCERS = tuple(Producer)  # Producer(code) without the enum call on the 2 kHz path
+assert all(p.value == i for i, p in enumerate(_PRODUCERS))
 
 _KERNEL_MODE = {
     Method.AUTO: _compiled.KernelMode.AUTO,

@@ -1,8 +1,7 @@
-"""The compiled kernel's own concerns: its rank test and condition number against numpy's
-SVD, its fallback to the numpy path when it is missing or the robot does not fit, and
-input checks on its entry points. (Its results are checked against the independent
-references by test_nearest_corner, test_puncture and test_distributor, which run on both
-backends.)"""
+"""The compiled kernel's own concerns: its rank test against numpy's SVD, its fallback to
+the numpy path when it is missing or the robot does not fit, and input checks on its entry
+points. (Its results are checked against the independent references by
+test_nearest_corner, test_puncture and test_distributor, which run on both backends.)"""
 
 from __future__ import annotations
 
@@ -27,30 +26,31 @@ def _compiled(n, lo, hi, **cfg) -> ForceDistributor:
     return ForceDistributor(n, lo, hi, DistributorConfig(backend=Backend.COMPILED, **cfg))
 
 
-@settings(max_examples=60, deadline=None)
+@settings(max_examples=80, deadline=None)
 @given(
     seed=st.integers(0, 2**31),
     n=st.sampled_from([1, 2, 3, 6]),
     m=st.integers(1, 12),
     drop=st.integers(0, 3),
+    log_cond=st.floats(0.0, 8.0),
 )
-def test_rank_and_condition_number_equal_numpy_svd(seed, n, m, drop):
-    """Including exactly rank-deficient A^T: rows replaced by combinations of others."""
+def test_rank_equals_numpy_svd(seed, n, m, drop, log_cond):
+    """Including exactly rank-deficient A^T (rows replaced by combinations of others) and
+    condition numbers 1 .. 1e8 around the 1e6 threshold (singular values set by an SVD), so
+    both the Cholesky shortcut and the eigen-decomposition decide."""
     rng = np.random.default_rng(seed)
     AT = rng.normal(size=(n, m))
+    if min(n, m) > 1:
+        U, _, Vt = np.linalg.svd(AT, full_matrices=False)
+        AT = (U * np.logspace(0.0, -log_cond, min(n, m))) @ Vt
     for k in range(min(drop, n - 1)):
         AT[k] = rng.normal() * AT[-1] + (rng.normal() * AT[-2] if n > 2 else 0.0)
+    s = np.linalg.svd(AT, compute_uv=False)
+    rank = int(np.sum(s > 1e-6 * s[0]))
+    near = np.any(np.abs(np.log10(s / s[0] / 1e-6)) < 1e-6)  # on the threshold: either answer
     lo, hi = np.full(m, 1.0), np.full(m, 100.0)
     res = _compiled(n, lo, hi).compute(AT, -AT @ np.full(m, 50.0))
-    s = np.linalg.svd(AT, compute_uv=False)
-    assert res.rank == int(np.sum(s > 1e-6 * s[0])) == np.linalg.matrix_rank(AT, tol=1e-6 * s[0])
-    kernel = _compiled(n, lo, hi)._kernel
-    kernel.run(AT, np.zeros(n), compiled.KernelMode.FEASIBLE)
-    cond = s[0] / s[-1] if s.size == n and s[-1] > 1e-300 else np.inf
-    if res.rank == n and cond < 1e6:
-        assert kernel.cond == pytest.approx(cond, rel=1e-6)
-    else:
-        assert kernel.cond > 1e6
+    assert res.rank == rank or near
 
 
 def test_compiled_and_numpy_agree_on_the_shipped_robot_sizes():

@@ -21,6 +21,14 @@ enum { MODE_AUTO = 0, MODE_NC = 1, MODE_FEASIBLE = 2 };
 enum { FEAS_PUNCTURE = 0, FEAS_ICF = 1 };
 enum { NOT_FOUND = -1, BAD_VALUES = -2, BAD_SIZES = -3 };
 
+/* The corner loops are the only hot loops: on x86-64 with GCC an AVX2/FMA clone is picked
+ * at load time where the CPU has it (~1.4x at m = 11 here), the baseline build elsewhere. */
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
+#define HOT_CLONES __attribute__((target_clones("arch=x86-64-v3", "default")))
+#else
+#define HOT_CLONES
+#endif
+
 static double clip(double x, double lo, double hi) { return x < lo ? lo : (x > hi ? hi : x); }
 
 /* Cyclic Jacobi eigen-decomposition of the symmetric n x n matrix S (destroyed):
@@ -64,31 +72,74 @@ static void jacobi_eig(int n, double *S, double *V, double *lam) {
     for (int i = 0; i < n; ++i) lam[i] = S[i * n + i];
 }
 
-/* The Gram factor of solution_space.gram_factor: (A^T A)^+ (Gp, n x n), its square-root
- * form Wh (rank x n, Wh^T Wh = Gp, used for corner distances), the rank and cond(A^T). */
+/* The Gram factor of solution_space.gram_factor: (A^T A)^+ (Gp, n x n), a square-root
+ * form Wh (rank x n, Wh^T Wh = Gp, used for corner distances) and the rank of A^T. */
 typedef struct {
     double Gp[MAXN * MAXN];
     double Wh[MAXN * MAXN];
     int rank;
-    double cond;
 } gram_t;
 
+/* G = L L^T; Linv = L^-1 (lower triangular), Gp = G^-1 = Linv^T Linv. 0: not positive. */
+static int cholesky_inverse(int n, const double *G, double *Linv, double *Gp) {
+    double L[MAXN * MAXN];
+    for (int j = 0; j < n; ++j)
+        for (int i = j; i < n; ++i) {
+            double s = G[i * n + j];
+            for (int k = 0; k < j; ++k) s -= L[i * n + k] * L[j * n + k];
+            if (i == j) {
+                if (!(s > 0.0)) return 0;
+                L[j * n + j] = sqrt(s);
+            } else {
+                L[i * n + j] = s / L[j * n + j];
+            }
+        }
+    for (int j = 0; j < n; ++j) {
+        for (int i = 0; i < j; ++i) Linv[i * n + j] = 0.0;
+        Linv[j * n + j] = 1.0 / L[j * n + j];
+        for (int i = j + 1; i < n; ++i) {
+            double s = 0.0;
+            for (int k = j; k < i; ++k) s -= L[i * n + k] * Linv[k * n + j];
+            Linv[i * n + j] = s / L[i * n + i];
+        }
+    }
+    for (int i = 0; i < n; ++i)
+        for (int j = i; j < n; ++j) {
+            double s = 0.0;
+            for (int k = j; k < n; ++k) s += Linv[k * n + i] * Linv[k * n + j];
+            Gp[i * n + j] = Gp[j * n + i] = s;
+        }
+    return 1;
+}
+
+/* Rank test of the reference: lambda_min > rank_tol^2 lambda_max (lambda = sigma^2). The
+ * common, well-conditioned case is decided by a Cholesky factorisation: with the Frobenius
+ * norms, lambda_min / lambda_max >= 1 / (|G|_F |G^-1|_F), so a pose clearly inside the
+ * threshold needs no eigen-decomposition; anything closer (or singular) gets the Jacobi
+ * eigen-decomposition and the pseudo-inverse of the reference. */
 static void gram_factor(int n, int m, const double *A, double rank_tol, gram_t *g) {
-    double S[MAXN * MAXN], Q[MAXN * MAXN], lam[MAXN];
+    double S[MAXN * MAXN], Q[MAXN * MAXN], lam[MAXN], nG = 0.0, nGi = 0.0;
     for (int i = 0; i < n; ++i)
         for (int j = i; j < n; ++j) {
             double s = 0.0;
             for (int c = 0; c < m; ++c) s += A[i * m + c] * A[j * m + c];
             S[i * n + j] = S[j * n + i] = s;
         }
-    jacobi_eig(n, S, Q, lam);
-    double lmin = lam[0], lmax = lam[0];
-    for (int i = 1; i < n; ++i) {
-        if (lam[i] < lmin) lmin = lam[i];
-        if (lam[i] > lmax) lmax = lam[i];
+    if (cholesky_inverse(n, S, g->Wh, g->Gp)) {
+        for (int i = 0; i < n * n; ++i) {
+            nG += S[i] * S[i];
+            nGi += g->Gp[i] * g->Gp[i];
+        }
+        if (1.0 > rank_tol * rank_tol * sqrt(nG * nGi)) {
+            g->rank = n;
+            return;
+        }
     }
+    jacobi_eig(n, S, Q, lam);
+    double lmax = lam[0];
+    for (int i = 1; i < n; ++i)
+        if (lam[i] > lmax) lmax = lam[i];
     double floor = rank_tol * rank_tol * lmax; /* lambda = sigma^2 */
-    g->cond = lmin > 0.0 ? sqrt(lmax / lmin) : INFINITY;
     g->rank = 0;
     memset(g->Gp, 0, sizeof g->Gp);
     for (int k = 0; k < n; ++k) {
@@ -283,6 +334,7 @@ static double corner_weight(double ratio, double half_p, int int_half_p) {
  * (d_min^2 / d_j^2)^(p/2); corners below 2^-60 of the largest weight cannot change a
  * float64 sum and are skipped. f_i = f_min,i + (f_max,i - f_min,i) sum_{j: i in j} g_j / G
  * (eq. 13), summed per row (high cables) and per column (low cables). d2 holds 2^m. */
+HOT_CLONES
 static void nearest_corner(int n, int m, const double *A, const double *w, const double *lo,
                            const double *hi, const gram_t *g, double p, double d_tol_sq,
                            double *d2, double *f) {
@@ -326,15 +378,22 @@ static void nearest_corner(int n, int m, const double *A, const double *w, const
             }
         }
         double *row = d2 + (gray << L);
-        for (int l = 0; l < NL; ++l) row[l] = 0.0;
-        for (int q = 0; q < k; ++q) {
-            const double zq = zh[q], *Pq = P[q];
-            for (int l = 0; l < NL; ++l) {
-                double t = zq + Pq[l];
-                row[l] += t * t;
+        int l = 0;
+        for (; l + 4 <= NL; l += 4) { /* four corners in registers: the compiler pairs them */
+            double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
+            for (int q = 0; q < k; ++q) {
+                const double zq = zh[q], *Pq = P[q] + l;
+                double t0 = zq + Pq[0], t1 = zq + Pq[1], t2 = zq + Pq[2], t3 = zq + Pq[3];
+                s0 += t0 * t0, s1 += t1 * t1, s2 += t2 * t2, s3 += t3 * t3;
             }
+            row[l] = s0, row[l + 1] = s1, row[l + 2] = s2, row[l + 3] = s3;
         }
-        for (int l = 0; l < NL; ++l) dmin = row[l] < dmin ? row[l] : dmin;
+        for (; l < NL; ++l) {
+            double s0 = 0.0;
+            for (int q = 0; q < k; ++q) s0 += (zh[q] + P[q][l]) * (zh[q] + P[q][l]);
+            row[l] = s0;
+        }
+        for (l = 0; l < NL; ++l) dmin = row[l] < dmin ? row[l] : dmin;
     }
     const int on_s = dmin <= d_tol_sq || dmin == 0.0; /* corners on S share all the weight */
     const double half_p = 0.5 * p, cut = dmin * exp(83.17766166719343 / p); /* 2^(120/p) */
@@ -344,15 +403,26 @@ static void nearest_corner(int n, int m, const double *A, const double *w, const
     for (int l = 0; l < NL; ++l) T[l] = 0.0;
     for (unsigned long h = 0; h < NH; ++h) {
         const double *row = d2 + (h << L);
-        double Sh = 0.0;
+        double g[1 << LOW_BITS], Sh = 0.0;
+        if (on_s) {
+            for (int l = 0; l < NL; ++l) g[l] = row[l] <= d_tol_sq || row[l] == 0.0 ? 1.0 : 0.0;
+        } else if (int_half_p > 0) { /* by squaring, a row at a time, without branches */
+            double b[1 << LOW_BITS];
+            for (int l = 0; l < NL; ++l) b[l] = dmin / row[l], g[l] = 1.0;
+            for (unsigned e = (unsigned)int_half_p;; e >>= 1) {
+                if (e & 1u)
+                    for (int l = 0; l < NL; ++l) g[l] *= b[l];
+                if (e <= 1u) break;
+                for (int l = 0; l < NL; ++l) b[l] *= b[l];
+            }
+            for (int l = 0; l < NL; ++l) g[l] = row[l] > cut ? 0.0 : g[l];
+        } else {
+            for (int l = 0; l < NL; ++l)
+                g[l] = row[l] > cut ? 0.0 : corner_weight(dmin / row[l], half_p, 0);
+        }
         for (int l = 0; l < NL; ++l) {
-            double gj;
-            if (on_s)
-                gj = row[l] <= d_tol_sq || row[l] == 0.0 ? 1.0 : 0.0;
-            else
-                gj = row[l] > cut ? 0.0 : corner_weight(dmin / row[l], half_p, int_half_p);
-            Sh += gj;
-            T[l] += gj;
+            Sh += g[l];
+            T[l] += g[l];
         }
         total += Sh;
         for (unsigned long b = h; b; b &= b - 1) acc[L + __builtin_ctzl(b)] += Sh;
@@ -372,7 +442,6 @@ typedef struct {
     double p, f_tol, d_tol_sq, rank_tol;
     double *d2, *f_out, *res_out;
     int rank;
-    double cond;
 } cdpr_problem_t;
 
 /*
@@ -380,7 +449,7 @@ typedef struct {
  *
  * mode: MODE_AUTO (feasible method, else nearest corner), MODE_NC, MODE_FEASIBLE.
  * f_tol: feasibility tolerance [N]; d_tol_sq: on-S threshold [N^2].
- * Writes f_out (m_all forces, 0 for inactive cables), res_out = A^T f + w (n), rank, cond.
+ * Writes f_out (m_all forces, 0 for inactive cables), res_out = A^T f + w (n), rank.
  * Returns the producer (PRODUCER_*), NOT_FOUND (MODE_FEASIBLE found nothing),
  * BAD_VALUES (NaN/Inf in A^T or w) or BAD_SIZES.
  */
@@ -397,7 +466,6 @@ int cdpr_run(cdpr_problem_t *P, int mode) {
     gram_t g;
     gram_factor(n, m, A, P->rank_tol, &g);
     P->rank = g.rank;
-    P->cond = g.cond;
     int producer = -1;
     if (mode != MODE_NC) {
         int icf = P->feasible_method == FEAS_ICF;
