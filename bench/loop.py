@@ -31,6 +31,7 @@ from cdpr_tools.procs import ROOT, NodeProcess, free_domain_id
 
 PARAMS = ROOT / "config/params/paper_r2_rescue.yaml"
 CANDIDATES = {
+    "inline+events+fifo+busy": ("inline", "events"),
     "inline+events+fifo": ("inline", "events"),
     "inline+events": ("inline", "events"),
     "thread+events+fifo": ("thread", "events"),
@@ -45,7 +46,7 @@ def run_candidate(name: str, seconds: float, out: Path) -> dict[str, float]:
     domain = free_domain_id()
     bag = out / f"loop_{name}.mcap"
     base = ["--ros-args", "--params-file", str(PARAMS)]
-    fifo = 40 if name.endswith("+fifo") else 0
+    fifo = 40 if "+fifo" in name else 0
     args = [
         *base,
         "-p",
@@ -54,6 +55,8 @@ def run_candidate(name: str, seconds: float, out: Path) -> dict[str, float]:
         f"executor:={executor}",
         "-p",
         f"fifo_priority:={fifo}",
+        "-p",
+        f"busy_wait:={'true' if name.endswith('+busy') else 'false'}",
     ]
     force = NodeProcess("force_node", args, domain, out / name)
     time.sleep(1.0)

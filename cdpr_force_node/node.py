@@ -307,7 +307,9 @@ class ForceNode(Node):
         """
         self._realtime()
         lock = PhaseLock(float(self.get_parameter("state_sync").value))
-        deadline = time.monotonic()
+        busy = bool(self.get_parameter("busy_wait").value)
+        clock = time.monotonic
+        deadline = clock()
         while self._running and rclpy.ok(context=self.context):
             try:
                 self.tick()
@@ -317,9 +319,12 @@ class ForceNode(Node):
                 return  # shutting down: the publishers' context is gone
             period = 1.0 / self.rt_params.control_rate
             deadline += period + lock.shift(self._tick_state, self._stats.last_t, period)
-            while (left := deadline - time.monotonic()) > _CALLBACK_MARGIN:
+            while (left := deadline - clock()) > _CALLBACK_MARGIN:
                 executor.spin_once(timeout_sec=left - _CALLBACK_MARGIN)
-            if left > 0:
+            if left > 0 and busy:
+                while clock() < deadline:
+                    pass  # the wake-up of a sleep is up to ~0.2 ms late on a loaded VM
+            elif left > 0:
                 time.sleep(left)
             elif left < -period:  # far behind: resynchronise instead of bursting
                 deadline = time.monotonic()

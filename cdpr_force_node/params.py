@@ -106,6 +106,9 @@ def _spec():  # built lazily so the maths package does not import rclpy at impor
           "the first cycle after a new state runs this long after its arrival (cuts the "
           "state-to-setpoint latency; the period stays fixed); 0: free-running", unit="s",
           low=0.0, high=0.01, read_only=True),
+        S("busy_wait", "bool", False, "inline loop: busy-wait the last 150 us before each "
+          "deadline instead of sleeping (a punctual cycle start for ~30 % of a core)",
+          read_only=True),
         S("executor", "string", "events", "rclpy executor for subscriptions and services",
           choices=("events", "single"), read_only=True),
         S("method", "string", "auto", "force distribution: auto = feasible method, nearest "
