@@ -78,7 +78,7 @@ class RecorderOptions:
     meta: dict[str, str] = field(default_factory=dict)
     discovery_wait: float = 1.0  # s to wait for the graph before the parameter query
     param_nodes: list[str] = field(default_factory=lambda: list(DEFAULT_PARAM_NODES))
-    param_timeout: float = 1.0  # s per node and service call
+    param_timeout: float = 2.0  # s per node and service call (discovery on a loaded host)
     executor: str = "events"  # "events" (cheap) or "single" (middleware timestamps)
     fifo_priority: int = 0  # >0: whole process (executor and DDS threads) SCHED_FIFO
     compression: str = "zstd"

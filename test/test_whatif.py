@@ -332,7 +332,8 @@ def live(tmp_path_factory) -> Iterator[dict]:
                     return False
 
             _wait_for(force_up, 20.0, "the force node")
-            procs.append(NodeProcess("recorder", ["-o", str(bag), "--discovery-wait", "0.5"],
+            procs.append(NodeProcess("recorder", ["-o", str(bag), "--discovery-wait", "0.5",
+                                                 "--param-timeout", "3"],
                                      domain, out))  # fmt: skip
             recording = re.compile(r"\]: recording$", re.M)
             _wait_for(lambda: recording.search(procs[-1].log()), 20.0, "the recorder")
