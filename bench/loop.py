@@ -2,9 +2,12 @@
 
 For each candidate loop of the force node, runs the r = 2 rescue for --seconds of motion
 and prints, from the recorded bag: achieved rate, period p50/p99/max, late cycles
-(> 1.5 periods), compute time per cycle, state-to-setpoint latency p50/p99 (the recorder's
-receive time of a setpoint minus that of the state it was computed from, both measured in
-the recorder process), and messages lost (gaps in the step/cycle counters).
+(> 1.5 periods), compute time per cycle, state-to-setpoint latency p50/p99 across processes
+(the force node's publish time of a setpoint minus the sim's publish time of the state it
+was computed from, both wall clock: the setpoint stamp and the state's DDS source timestamp
+carried in state_source_time; inline loop only), the same latency as the recorder sees it
+(its receive time of the setpoint minus that of the state: adds the recorder's own queueing),
+and messages lost (gaps in the step/cycle counters).
 
 Candidates: thread+events[+fifo] (dedicated loop thread with absolute deadlines, optionally
 SCHED_FIFO 40; EventsExecutor for subscriptions), timer+events (rclpy timer on the
@@ -75,6 +78,7 @@ def analyse(bag: Path) -> dict[str, float]:
     reader = BagReader(bag)
     state_rx: dict[int, int] = {}
     stamps, cycles, compute, lat, steps, state_of, all_cycles = [], [], [], [], [], [], []
+    e2e = []
     for m in reader.messages([topics.STATE.name, topics.SETPOINT.name]):
         if m.topic == topics.STATE.name:
             s = deserialize_message(m.data, PlatformState)
@@ -91,19 +95,25 @@ def analyse(bag: Path) -> dict[str, float]:
             compute.append(sp.compute_time)
             lat.append(m.log_time_ns - state_rx[st])
             state_of.append(st)
+            e2e.append(stamps[-1] - sp.state_source_time if sp.state_source_time else -1)
     reader.close()
+    if len(stamps) < 2:
+        raise RuntimeError(f"{bag}: no setpoints computed from recorded states (node logs)")
     stamps_a = np.array(stamps, dtype=np.int64)
     period = np.diff(stamps_a) * 1e-3  # us
     # A 2 kHz controller on a 1 kHz state uses each state twice; the first use measures the
     # transport + compute latency, the second adds half a state period by design.
-    lat_first, compute_first = [], []
+    lat_first, compute_first, e2e_first = [], [], []
     seen: set[int] = set()
-    for st, latency, c in zip(state_of, lat, compute, strict=True):
+    for st, latency, c, e in zip(state_of, lat, compute, e2e, strict=True):
         if st not in seen:  # the cycle that computed this state's forces (the next reuses them)
             seen.add(st)
             lat_first.append(latency)
             compute_first.append(c)
+            if e >= 0:
+                e2e_first.append(e)
     lat_a = np.array(lat_first) * 1e-3
+    e2e_a = np.array(e2e_first or [np.nan]) * 1e-3
     span = (stamps_a[-1] - stamps_a[0]) * 1e-9
     return {
         "rate_hz": (len(stamps_a) - 1) / span,
@@ -114,6 +124,8 @@ def analyse(bag: Path) -> dict[str, float]:
         "compute_us": float(np.median(compute_first) * 1e6),
         "lat_p50_us": float(np.percentile(lat_a, 50)),
         "lat_p99_us": float(np.percentile(lat_a, 99)),
+        "e2e_p50_us": float(np.percentile(e2e_a, 50)),
+        "e2e_p99_us": float(np.percentile(e2e_a, 99)),
         "lost_setpoints": int(np.sum(np.diff(all_cycles) - 1)),
         "lost_states": int(np.sum(np.diff(steps) - 1)),
         "setpoints": len(cycles),
@@ -131,15 +143,16 @@ def main() -> None:
     )
     print(
         "| loop | rate Hz | period p50/p99/max us | late % | compute us | latency p50/p99 us "
-        "| lost setpoints/states |"
+        "| at the recorder p50/p99 us | lost setpoints/states |"
     )
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
         for name in args.candidates:
             r = run_candidate(name, args.seconds, Path(tmp))
             print(
                 f"| {name} | {r['rate_hz']:.1f} | {r['p50_us']:.0f} / {r['p99_us']:.0f} / "
                 f"{r['max_us']:.0f} | {r['late_pct']:.2f} | {r['compute_us']:.1f} | "
+                f"{r['e2e_p50_us']:.0f} / {r['e2e_p99_us']:.0f} | "
                 f"{r['lat_p50_us']:.0f} / {r['lat_p99_us']:.0f} | {r['lost_setpoints']} / "
                 f"{r['lost_states']} |",
                 flush=True,

@@ -177,7 +177,8 @@ class ForceNode(Node):
         self._active = self._pending
         self._broken: set[int] = set()
         self._pending_breaks: list[int] = []
-        self.latest_state: tuple | None = None  # (x, x_dot, stamp_msg, rx_monotonic, intact)
+        # (x, x_dot, stamp_msg, rx_monotonic, intact, source_time_ns)
+        self.latest_state: tuple | None = None
         self._stats = _Stats()
         # The 2 kHz loop sees each 1 kHz state twice: the forces of a state are computed once.
         self._cache: tuple | None = None
@@ -266,13 +267,22 @@ class ForceNode(Node):
             self._timer.timer_period_ns = round(1e9 / new.control_rate)
 
     # ---- subscriptions ----------------------------------------------------------------
-    def _on_state(self, msg: PlatformState) -> None:
+    def _on_state(self, msg: PlatformState, info: dict | None = None) -> None:
+        """Keep the latest valid state; ``info`` (rmw message info) dates its arrival at
+        the middleware rather than at this call, which a take in the cycle would hide.
+        As a subscription callback it gets no info: the Jazzy wheel's EventsExecutor fails
+        with "SystemError: null argument" on callbacks that ask for it."""
         try:
             x, xd = pose_from_state(msg, self.robot)
         except CdprError as err:
             self._warn(f"dropped platform state: {err}")
             return
-        self.latest_state = (x, xd, msg.header.stamp, time.monotonic(), tuple(msg.cable_intact))
+        rx, source = time.monotonic(), 0
+        if info is not None:
+            source = info["source_timestamp"]
+            if info["received_timestamp"] > 0:  # wall clock -> this process's monotonic clock
+                rx -= max(0.0, (time.time_ns() - info["received_timestamp"]) * 1e-9)
+        self.latest_state = (x, xd, msg.header.stamp, rx, tuple(msg.cable_intact), source)
 
     def _on_break(self, msg: CableBreak) -> None:
         if msg.cable_index >= self.robot.m:
@@ -394,7 +404,7 @@ class ForceNode(Node):
         handle = self._state_sub.handle
         with handle:
             while (taken := handle.take_message(PlatformState, False)) is not None:
-                self._on_state(taken[0])
+                self._on_state(*taken)
 
     def _adopt(self, state: tuple | None) -> _Snapshot:
         """Swap in a new parameter snapshot and apply cable breaks, at the cycle boundary.
@@ -426,6 +436,7 @@ class ForceNode(Node):
         msg.header.frame_id = "base"
         if state is not None:
             msg.state_stamp = state[2]
+            msg.state_source_time = state[5]
         fa = array.array("d", res.forces.tobytes())
         msg.forces = fa
         msg.cable_active = snap.distributor.active.tolist()
