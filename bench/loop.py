@@ -138,8 +138,8 @@ def main() -> None:
     ap.add_argument("--candidates", nargs="*", default=list(CANDIDATES), choices=list(CANDIDATES))
     args = ap.parse_args()
     print(
-        f"{args.seconds:g} s per candidate; periods from setpoint stamps, latency from the "
-        "recorder's receive times"
+        f"{args.seconds:g} s per candidate; periods from setpoint stamps; latency: sim publish "
+        "-> force publish (wall clock; inline loop only); at the recorder: its receive times"
     )
     print(
         "| loop | rate Hz | period p50/p99/max us | late % | compute us | latency p50/p99 us "
