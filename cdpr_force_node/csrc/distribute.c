@@ -2,8 +2,9 @@
  * Compiled twin of the 2 kHz force-distribution path (cdpr_force_node.distribution).
  *
  * The numpy modules (solution_space, puncture, closed_form, nearest_corner) are the
- * reference: they carry the derivations and equation numbers of Boumann & Bruckmann 2020,
- * and test/test_compiled.py holds this file to them and to the independent references.
+ * reference: they carry the derivations and equation numbers of Boumann & Bruckmann 2020.
+ * The method tests (test_nearest_corner, test_puncture, test_distributor: LP, brute-force
+ * formula, min-norm QP, hypothesis properties) run on this file too (test/backends.py).
  * This file repeats the same steps in plain C because a cycle of ~30 small numpy calls
  * costs ~1 us of interpreter overhead each, more than the arithmetic of a whole cycle.
  *
