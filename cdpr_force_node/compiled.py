@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["MAX_M", "MAX_N", "CompiledKernel", "KernelMode", "load"]
+__all__ = ["MAX_M", "MAX_N", "CompiledKernel", "KernelMode", "bind", "load"]
 
 MAX_N = 6  # csrc/distribute.c MAXN
 MAX_M = 20  # csrc/distribute.c MAXM
@@ -79,10 +79,15 @@ def load() -> tuple[ctypes.CDLL | None, str]:
     except OSError as e:
         _why = f"cannot load {found[0]}: {e}"
         return None, _why
+    _lib = bind(lib)
+    return _lib, ""
+
+
+def bind(lib: ctypes.CDLL) -> ctypes.CDLL:
+    """Declare the kernel's C signature on a loaded library (also used by the tests)."""
     lib.cdpr_run.argtypes = [ctypes.c_void_p, ctypes.c_int]  # the struct's address
     lib.cdpr_run.restype = ctypes.c_int
-    _lib = lib
-    return _lib, ""
+    return lib
 
 
 class CompiledKernel:

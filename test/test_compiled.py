@@ -5,10 +5,16 @@ test_nearest_corner, test_puncture and test_distributor, which run on both backe
 
 from __future__ import annotations
 
+import ctypes
+import shutil
+import subprocess
+from pathlib import Path
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from references import nearest_corner_ref
 from strategies import make_problem
 
 from cdpr_force_node import compiled
@@ -102,3 +108,29 @@ def test_feasible_forces_checks_its_inputs(backend):
         d.feasible_forces(np.ones(4), np.zeros(2))
     with pytest.raises(InputError, match="NaN"):
         d.feasible_forces(np.full((2, 4), np.nan), np.zeros(2))
+
+
+def test_baseline_build_without_cpu_clones_matches_the_references(tmp_path, monkeypatch):
+    """This CPU always runs the AVX2 clone; the portable code path (other CPUs, other
+    architectures) is built here with -DCDPR_NO_CLONES and checked against the brute-force
+    nearest corner and the numpy backend."""
+    cc = shutil.which("cc") or shutil.which("gcc")
+    if cc is None:
+        pytest.skip("no C compiler")
+    src = Path(compiled.__file__).parent / "csrc" / "distribute.c"
+    lib = tmp_path / "libdistribute_baseline.so"
+    cmd = [cc, "-O3", "-fno-math-errno", "-shared", "-fPIC", "-DCDPR_NO_CLONES", str(src)]
+    subprocess.run([*cmd, "-o", str(lib), "-lm"], check=True)
+    monkeypatch.setattr(compiled, "_lib", compiled.bind(ctypes.CDLL(str(lib))))
+    for k in range(60):
+        n = (2, 3, 6)[k % 3]
+        pr = make_problem(91_000 + k, n, min(n + k % 7, 12), 0.6)
+        for method in (Method.AUTO, Method.NEAREST_CORNER):
+            a = _compiled(n, pr.lo, pr.hi, method=method, p=8.0).compute(pr.AT, pr.w)
+            cfg = DistributorConfig(method=method, p=8.0, backend=Backend.NUMPY)
+            b = ForceDistributor(n, pr.lo, pr.hi, cfg).compute(pr.AT, pr.w)
+            assert a.producer is b.producer
+            np.testing.assert_allclose(a.forces, b.forces, rtol=0, atol=1e-9 * pr.hi.max())
+            if a.producer is Producer.NEAREST_CORNER and np.linalg.cond(pr.AT) < 1e3:
+                ref = nearest_corner_ref(pr.AT, pr.w, pr.lo, pr.hi, 8.0)
+                np.testing.assert_allclose(a.forces, ref, rtol=0, atol=1e-8 * pr.hi.max())

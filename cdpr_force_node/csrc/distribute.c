@@ -23,8 +23,9 @@ enum { FEAS_PUNCTURE = 0, FEAS_ICF = 1 };
 enum { NOT_FOUND = -1, BAD_VALUES = -2, BAD_SIZES = -3 };
 
 /* The corner loops are the only hot loops: on x86-64 with GCC an AVX2/FMA clone is picked
- * at load time where the CPU has it (~1.4x at m = 11 here), the baseline build elsewhere. */
-#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__)
+ * at load time where the CPU has it (~1.4x at m = 11 here), the baseline build elsewhere
+ * (or with -DCDPR_NO_CLONES, as test_compiled builds it to test that path on any CPU). */
+#if defined(__x86_64__) && defined(__GNUC__) && !defined(__clang__) && !defined(CDPR_NO_CLONES)
 #define HOT_CLONES __attribute__((target_clones("arch=x86-64-v3", "default")))
 #else
 #define HOT_CLONES
