@@ -281,7 +281,9 @@ def test_r0_with_exact_solution_inside_the_box_is_still_a_corner_blend(seed, n, 
     FE = corners(pr.lo, pr.hi)
     d = np.linalg.norm(FE - f_star, axis=1)
     g = (d.sum() / d) ** p
-    _close(f, (g / g.sum()) @ FE, pr.hi, rel=1e-8)
+    # the core's d_j go through (A^T A)^-1: ~eps cond^2 relative, times p in f (as above)
+    rel = max(1e-8, 1e-9 * p * np.linalg.cond(pr.AT) ** 2 / 1e6)
+    _close(f, (g / g.sum()) @ FE, pr.hi, rel=rel)
 
 
 # ---- regression numbers of algorithms.md §4.4 ----------------------------------------------
