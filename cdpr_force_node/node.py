@@ -219,7 +219,9 @@ class ForceNode(Node):
         if values["loop_mode"] == "timer":
             self._timer = self.create_timer(1.0 / self.rt_params.control_rate, self.tick)
         elif values["loop_mode"] == "thread":
-            self._thread = threading.Thread(target=self._loop, name="cdpr_force_loop", daemon=True)
+            self._thread = threading.Thread(
+                target=self._run_loop, args=(None,), name="cdpr_force_loop", daemon=True
+            )
         self.get_logger().info(
             f"robot {self.robot.name}: n={self.robot.n}, m={self.robot.m}, "
             f"method={values['method']}, {self.rt_params.control_rate:.0f} Hz "
@@ -310,14 +312,18 @@ class ForceNode(Node):
                 self.get_logger().warn(f"SCHED_FIFO {prio} not allowed ({err}); normal priority")
 
     def spin_inline(self, executor: Any) -> None:
-        """loop_mode 'inline': the loop with absolute deadlines, phase-locked to the state
-        stream (PhaseLock), serving the executor's callbacks (states, breaks, parameters,
-        diagnostics) in the time left before each deadline, all in the calling thread.
-        With no second Python thread, the loop never waits for the GIL after a sleep.
-        """
+        """loop_mode 'inline': the control loop in the calling thread, which also serves the
+        executor's callbacks (breaks, parameters, diagnostics) in the time left before each
+        deadline. With no second Python thread, the loop never waits for the GIL."""
+        self._run_loop(executor)
+
+    def _run_loop(self, executor: Any | None) -> None:
+        """The control loop with absolute deadlines (no drift, no catch-up bursts),
+        phase-locked to the state stream (PhaseLock); ``executor``: see spin_inline
+        (None: loop_mode 'thread', the executor spins in the main thread)."""
         self._realtime()
         lock = PhaseLock(float(self.get_parameter("state_sync").value))
-        busy = bool(self.get_parameter("busy_wait").value)
+        busy = executor is not None and bool(self.get_parameter("busy_wait").value)
         clock = time.monotonic
         deadline = clock()
         while self._running and rclpy.ok(context=self.context):
@@ -329,36 +335,17 @@ class ForceNode(Node):
                 return  # shutting down: the publishers' context is gone
             period = 1.0 / self.rt_params.control_rate
             deadline += period + lock.shift(self._tick_state, self._stats.last_t, period)
-            while (left := deadline - clock()) > _CALLBACK_MARGIN:
-                executor.spin_once(timeout_sec=left - _CALLBACK_MARGIN)
+            if executor is not None:
+                while (left := deadline - clock()) > _CALLBACK_MARGIN:
+                    executor.spin_once(timeout_sec=left - _CALLBACK_MARGIN)
+            left = deadline - clock()
             if left > 0 and busy:
                 while clock() < deadline:
                     pass  # the wake-up of a sleep is up to ~0.2 ms late on a loaded VM
             elif left > 0:
                 time.sleep(left)
             elif left < -period:  # far behind: resynchronise instead of bursting
-                deadline = time.monotonic()
-
-    def _loop(self) -> None:
-        """loop_mode 'thread': dedicated loop thread with absolute deadlines (no drift, no
-        catch-up bursts), phase-locked to the state stream (see PhaseLock)."""
-        self._realtime()
-        lock = PhaseLock(float(self.get_parameter("state_sync").value))
-        deadline = time.monotonic()
-        while self._running and rclpy.ok(context=self.context):
-            try:
-                self.tick()
-            except RCLError:
-                if rclpy.ok(context=self.context):
-                    raise
-                return  # shutting down: the publishers' context is gone
-            period = 1.0 / self.rt_params.control_rate
-            deadline += period + lock.shift(self._tick_state, self._stats.last_t, period)
-            delay = deadline - time.monotonic()
-            if delay > 0:
-                time.sleep(delay)
-            elif delay < -period:  # far behind: resynchronise instead of bursting
-                deadline = time.monotonic()
+                deadline = clock()
 
     @property
     def rt_params(self) -> ForceParams:

@@ -311,17 +311,8 @@ static int puncture(int n, int m, const double *A, const double *w, const double
     return 1;
 }
 
-/* g_j / g_max = (d_min^2 / d_j^2)^(p/2), by squaring when p/2 is a small integer (the
- * usual p = 2, 4, 20, ...), which is exact to rounding and ~10x cheaper than pow. */
-static double corner_weight(double ratio, double half_p, int int_half_p) {
-    if (int_half_p > 0) {
-        double r = 1.0, b = ratio;
-        for (unsigned e = (unsigned)int_half_p; e; e >>= 1) {
-            if (e & 1u) r *= b;
-            b *= b;
-        }
-        return r;
-    }
+/* g_j / g_max = (d_min^2 / d_j^2)^(p/2) for p/2 not an integer (integers: by squaring). */
+static double corner_weight(double ratio, double half_p) {
     return half_p == 0.5 ? sqrt(ratio) : pow(ratio, half_p);
 }
 
@@ -420,7 +411,7 @@ static void nearest_corner(int n, int m, const double *A, const double *w, const
             for (int l = 0; l < NL; ++l) g[l] = row[l] > cut ? 0.0 : g[l];
         } else {
             for (int l = 0; l < NL; ++l)
-                g[l] = row[l] > cut ? 0.0 : corner_weight(dmin / row[l], half_p, 0);
+                g[l] = row[l] > cut ? 0.0 : corner_weight(dmin / row[l], half_p);
         }
         for (int l = 0; l < NL; ++l) {
             Sh += g[l];
