@@ -1,8 +1,50 @@
+import os
 from glob import glob
 
 from setuptools import Extension, setup
 
 package_name = "cdpr_control"
+
+# Headers and libraries of the force node's real-time I/O (csrc/rt_io.c): Jazzy installs
+# each package's headers under <prefix>/include/<package>/ (apt: /opt/ros/jazzy, here:
+# .venv and install/cdpr_msgs); colcon puts the prefixes on AMENT_PREFIX_PATH.
+_RT_IO_HEADERS = [
+    "rcl", "rcutils", "rmw", "rosidl_runtime_c", "rosidl_typesupport_interface",
+    "rosidl_dynamic_typesupport", "rcl_yaml_param_parser", "type_description_interfaces",
+    "service_msgs", "builtin_interfaces", "std_msgs", "geometry_msgs", "cdpr_msgs",
+]  # fmt: skip
+_RT_IO_LIBS = [
+    "rcl", "rcutils", "rosidl_runtime_c", "cdpr_msgs__rosidl_generator_c",
+    "std_msgs__rosidl_generator_c",
+]  # fmt: skip
+
+
+def _rt_io_extension() -> list[Extension]:
+    prefixes = [p for p in os.environ.get("AMENT_PREFIX_PATH", "").split(os.pathsep) if p]
+    include = {}
+    for pkg in _RT_IO_HEADERS:
+        for prefix in prefixes:
+            if os.path.isdir(os.path.join(prefix, "include", pkg, pkg)):
+                include[pkg] = os.path.join(prefix, "include", pkg)
+                break
+    if len(include) < len(_RT_IO_HEADERS):
+        missing = sorted(set(_RT_IO_HEADERS) - set(include))
+        print(f"cdpr_control: no real-time I/O (rclpy path only): headers missing {missing}")
+        return []
+    lib_dirs = sorted({os.path.join(p, "lib") for p in prefixes if os.path.isdir(p)})
+    return [
+        Extension(
+            "cdpr_force_node._rt_io",
+            sources=["cdpr_force_node/csrc/rt_io.c"],
+            include_dirs=list(dict.fromkeys(include.values())),
+            library_dirs=lib_dirs,
+            runtime_library_dirs=lib_dirs,
+            libraries=_RT_IO_LIBS,
+            extra_compile_args=["-O2"],
+            optional=True,  # a failed build leaves the force node on the rclpy path
+        )
+    ]
+
 
 setup(
     name=package_name,
@@ -21,10 +63,11 @@ setup(
     ext_modules=[
         Extension(
             "cdpr_force_node._distribute",
-            sources=["cdpr_force_node/csrc/distribute.c"],
+            sources=["cdpr_force_node/csrc/distribute.c", "cdpr_force_node/csrc/controller.c"],
             extra_compile_args=["-O3", "-fno-math-errno"],
             libraries=["m"],
-        )
+        ),
+        *_rt_io_extension(),
     ],
     install_requires=["setuptools"],
     zip_safe=False,

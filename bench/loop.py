@@ -33,34 +33,38 @@ from cdpr_tools.bag import BagReader
 from cdpr_tools.procs import ROOT, NodeProcess, free_domain_id
 
 PARAMS = ROOT / "config/params/paper_r2_rescue.yaml"
-CANDIDATES = {
-    "inline+events+fifo+busy": ("inline", "events"),
-    "inline+events+fifo": ("inline", "events"),
-    "inline+events": ("inline", "events"),
-    "thread+events+fifo": ("thread", "events"),
-    "thread+events": ("thread", "events"),
-    "timer+events": ("timer", "events"),
-    "timer+single": ("timer", "single"),
-}
+# name -> force-node parameters over config/params/paper_r2_rescue.yaml
+_RT = {"fifo_priority": 40}
+CANDIDATES: dict[str, dict[str, object]] = {
+    # the default: loop thread, compiled I/O, state trigger, publisher thread
+    "thread": {**_RT, "loop_mode": "thread", "executor": "single"},
+    "thread+busy": {**_RT, "loop_mode": "thread", "executor": "single", "busy_wait": True},
+    "thread-trigger": {**_RT, "loop_mode": "thread", "executor": "single",
+                       "state_trigger": False},
+    "thread-trigger+busy": {**_RT, "loop_mode": "thread", "executor": "single",
+                            "state_trigger": False, "busy_wait": True},
+    "thread-pubthread": {**_RT, "loop_mode": "thread", "executor": "single",
+                         "publisher_thread": False},
+    "thread+events": {**_RT, "loop_mode": "thread", "executor": "events"},
+    "inline": {**_RT, "loop_mode": "inline", "executor": "events"},
+    # 0.2.0's default: everything through rclpy message objects
+    "inline-rclpy": {**_RT, "loop_mode": "inline", "executor": "events", "rt_io": "rclpy"},
+    "thread-rclpy": {**_RT, "loop_mode": "thread", "executor": "events", "rt_io": "rclpy"},
+    "timer-rclpy": {"loop_mode": "timer", "executor": "events", "rt_io": "rclpy"},
+}  # fmt: skip
+
+
+def _ros_value(v: object) -> str:
+    return str(v).lower() if isinstance(v, bool) else str(v)
 
 
 def run_candidate(name: str, seconds: float, out: Path) -> dict[str, float]:
-    loop_mode, executor = CANDIDATES[name]
     domain = free_domain_id()
-    bag = out / f"loop_{name}.mcap"
+    bag = out / f"loop_{name}_{time.time_ns()}.mcap"  # a repeat must not reuse the file
     base = ["--ros-args", "--params-file", str(PARAMS)]
-    fifo = 40 if "+fifo" in name else 0
-    args = [
-        *base,
-        "-p",
-        f"loop_mode:={loop_mode}",
-        "-p",
-        f"executor:={executor}",
-        "-p",
-        f"fifo_priority:={fifo}",
-        "-p",
-        f"busy_wait:={'true' if name.endswith('+busy') else 'false'}",
-    ]
+    args = list(base)
+    for key, value in CANDIDATES[name].items():
+        args += ["-p", f"{key}:={_ros_value(value)}"]
     force = NodeProcess("force_node", args, domain, out / name)
     time.sleep(1.0)
     rec = NodeProcess("recorder", ["-o", str(bag), *base], domain, out / name)
@@ -136,6 +140,7 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawTextHelpFormatter)
     ap.add_argument("--seconds", type=float, default=30.0, help="motion time per candidate [s]")
     ap.add_argument("--candidates", nargs="*", default=list(CANDIDATES), choices=list(CANDIDATES))
+    ap.add_argument("--repeat", type=int, default=1, help="runs per candidate (the spread)")
     args = ap.parse_args()
     print(
         f"{args.seconds:g} s per candidate; periods from setpoint stamps; latency: sim publish "
@@ -147,7 +152,7 @@ def main() -> None:
     )
     print("|---|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
-        for name in args.candidates:
+        for name in [c for c in args.candidates for _ in range(args.repeat)]:
             r = run_candidate(name, args.seconds, Path(tmp))
             print(
                 f"| {name} | {r['rate_hz']:.1f} | {r['p50_us']:.0f} / {r['p99_us']:.0f} / "

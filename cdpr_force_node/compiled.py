@@ -16,7 +16,16 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["MAX_M", "MAX_N", "CompiledKernel", "KernelMode", "bind", "load"]
+__all__ = [
+    "MAX_M",
+    "MAX_N",
+    "WRENCH_BAD_POSE",
+    "CompiledController",
+    "CompiledKernel",
+    "KernelMode",
+    "bind",
+    "load",
+]
 
 MAX_N = 6  # csrc/distribute.c MAXN
 MAX_M = 20  # csrc/distribute.c MAXM
@@ -87,6 +96,8 @@ def bind(lib: ctypes.CDLL) -> ctypes.CDLL:
     """Declare the kernel's C signature on a loaded library (also used by the tests)."""
     lib.cdpr_run.argtypes = [ctypes.c_void_p, ctypes.c_int]  # the struct's address
     lib.cdpr_run.restype = ctypes.c_int
+    lib.cdpr_wrench.argtypes = [ctypes.c_void_p] * 5
+    lib.cdpr_wrench.restype = ctypes.c_int
     return lib
 
 
@@ -151,10 +162,85 @@ class CompiledKernel:
 
         # called from the 2 kHz tick
         """
+        self.load(AT, w)
+        return self._fn(self._ref, mode)
+
+    def load(self, AT: FloatArray, w: FloatArray) -> None:
+        """Copy A^T and w into the kernel's buffers. # called from the 2 kHz tick"""
         self.AT[...] = AT
         self.w[...] = w
+
+    def run_loaded(self, mode: KernelMode) -> int:
+        """:meth:`run` on the A^T and w already in ``AT`` and ``w``.
+
+        # called from the 2 kHz tick
+        """
         return self._fn(self._ref, mode)
 
     @property
     def rank(self) -> int:
         return self._problem.rank
+
+
+class _Robot(ctypes.Structure):
+    """csrc/controller.c cdpr_robot_t (same field order and types)."""
+
+    _fields_ = [
+        ("dof", ctypes.c_int),
+        ("m", ctypes.c_int),
+        ("b", _vp),
+        ("p", _vp),
+        ("mass", _d),
+        ("gravity", _d * 3),
+        ("inertia", _d * 9),
+        ("x_goal", _d * 6),
+        ("zeta", _d),
+        ("rho0", _d),
+        ("Dp", _d),
+        ("zeta_rot", _d),
+        ("rho0_rot", _d),
+        ("Dp_rot", _d),
+        ("min_length", _d),
+    ]
+
+
+WRENCH_BAD_POSE = -2  # csrc/controller.c
+
+
+class CompiledController:
+    """A robot, a goal pose and field gains bound to ``csrc/controller.c``: A^T(x) (eq. 3)
+    and w(x, x_dot) (eq. 15) in one call, written into the caller's buffers (a
+    CompiledKernel's ``AT`` and ``w``, so the kernel runs on them without a copy).
+
+    Parameters
+    ----------
+    robot : RobotModel; x_goal : goal pose [m, rad]; gains : wrench.FieldGains.
+    min_length : shortest non-singular cable [m] (geometry.structure_matrix's).
+    """
+
+    def __init__(self, robot, x_goal: FloatArray, gains, min_length: float = 1e-9) -> None:
+        lib, why = load()
+        if lib is None:
+            raise RuntimeError(why)
+        self._b = np.ascontiguousarray(robot.b, dtype=float)
+        self._p = np.ascontiguousarray(robot.p, dtype=float)
+        goal, g = np.zeros(6), np.zeros(3)
+        goal[: robot.pose_size] = x_goal
+        g[: len(robot.gravity)] = robot.gravity
+        self._robot = _Robot(
+            robot.dof, robot.m, self._b.ctypes.data, self._p.ctypes.data, float(robot.mass),
+            (_d * 3)(*g),
+            (_d * 9)(*np.asarray(robot.inertia, float).ravel()), (_d * 6)(*goal),
+            gains.zeta, gains.rho0, gains.Dp, gains.zeta_rot, gains.rho0_rot, gains.Dp_rot,
+            float(min_length),
+        )  # fmt: skip
+        self._ref = ctypes.addressof(self._robot)
+        self._fn = lib.cdpr_wrench
+
+    def wrench(self, x: FloatArray, x_dot: FloatArray, AT: FloatArray, w: FloatArray) -> int:
+        """A^T(x) into AT (n x m, C order) and w into w (n); x, x_dot float64 of the pose
+        size. Returns 0, WRENCH_BAD_POSE (NaN/Inf in x) or 1 + i (cable i too short).
+
+        # called from the 2 kHz tick
+        """
+        return self._fn(self._ref, x.ctypes.data, x_dot.ctypes.data, AT.ctypes.data, w.ctypes.data)

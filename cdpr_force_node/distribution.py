@@ -394,9 +394,7 @@ class ForceDistributor:
                 np.zeros(self.m), Producer.SAFE_HOLD, False, w.copy(), "no cables"
             )
         if self._kernel is not None:
-            res = self._compute_compiled(AT, w)
-            if res is not None:
-                return res
+            return self._compute_compiled(AT, w)
         forces = np.zeros(self.m)
         A = AT if self._all_active else AT[:, self._idx]
         fac = gram_factor(A)
@@ -411,13 +409,35 @@ class ForceDistributor:
         residual = A @ f + w
         return DistributionResult(forces, producer, met, residual, status, fac.rank)
 
-    def _compute_compiled(self, AT: FloatArray, w: FloatArray) -> DistributionResult | None:
-        """The compiled kernel's cycle; None hands AUTO_QP's infeasible case to the QP.
+    @property
+    def kernel(self) -> _compiled.CompiledKernel | None:
+        """The compiled kernel of this configuration (None on the numpy backend): a caller
+        may write A^T and w into its ``AT``/``w`` buffers and call :meth:`compute_loaded`."""
+        return self._kernel
+
+    def compute_loaded(self) -> DistributionResult:
+        """:meth:`compute` on the A^T and w already written into ``kernel.AT`` / ``kernel.w``
+        (compiled backend only; saves the copy in, e.g. after csrc/controller.c).
+
+        # called from the 2 kHz tick
+        """
+        if self._kernel is None:
+            raise InputError("compute_loaded needs the compiled backend")
+        return self._run_compiled()
+
+    def _compute_compiled(self, AT: FloatArray, w: FloatArray) -> DistributionResult:
+        # called from the 2 kHz tick
+        self._kernel.load(AT, w)
+        return self._run_compiled()
+
+    def _run_compiled(self) -> DistributionResult:
+        """The compiled kernel's cycle on its loaded buffers; AUTO_QP's infeasible case goes
+        on to the QP in numpy.
 
         # called from the 2 kHz tick
         """
         k = self._kernel
-        code = k.run(AT, w, self._kernel_mode)
+        code = k.run_loaded(self._kernel_mode)
         if code >= 0:
             producer, rank = _PRODUCERS[code], k.rank
             met = producer is not Producer.NEAREST_CORNER
@@ -429,7 +449,8 @@ class ForceDistributor:
             raise InputError(_NON_FINITE)
         if code != _compiled.NOT_FOUND:
             raise SolverError(f"compiled kernel returned error code {code}")
-        A = AT if self._all_active else AT[:, self._idx]
+        A = k.AT.copy() if self._all_active else k.AT[:, self._idx]
+        w = k.w.copy()
         f, producer, status = self._outside(A, w, None, self._infeasible_status(k.rank))
         forces = np.zeros(self.m)
         forces[self._idx] = f

@@ -23,7 +23,9 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy._rclpy_pybind11 import RCLError
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
+from rclpy.type_support import check_is_valid_msg_type
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
@@ -35,6 +37,8 @@ from .distribution import ForceDistributor, Producer
 from .errors import CdprError
 from .params import FORCE_PARAMS, ForceParams, make_distributor, robot_defaults
 from .robot import RobotModel, load_robot, resolve_robot_file
+from .rt_io import RtIo, RtIoError
+from .rt_io import load as load_rt_io
 
 __all__ = ["ForceNode", "PhaseLock", "check_values", "main", "pose_from_state"]
 
@@ -92,6 +96,10 @@ def check_values(values: dict[str, Any], robot: RobotModel, specs: dict) -> str 
 # Callbacks are served until this long before a deadline: a state callback (taking and
 # converting a PlatformState) takes ~40 us here.
 _CALLBACK_MARGIN = 150e-6
+# A cycle this close to its deadline starts at once: a sleep would wake 50-100 us late.
+_EARLY_START = 20e-6
+# busy_wait: the last this long before a deadline is spun, not slept.
+_BUSY_WAIT = 150e-6
 
 
 class PhaseLock:
@@ -177,7 +185,7 @@ class ForceNode(Node):
         self._active = self._pending
         self._broken: set[int] = set()
         self._pending_breaks: list[int] = []
-        # (x, x_dot, stamp_msg, rx_monotonic, intact, source_time_ns)
+        # (x, x_dot, (stamp sec, nanosec), rx_monotonic, intact, source_time_ns)
         self.latest_state: tuple | None = None
         self._stats = _Stats()
         # The 2 kHz loop sees each 1 kHz state twice: the forces of a state are computed once.
@@ -199,10 +207,14 @@ class ForceNode(Node):
         self.pub_diag = self.create_publisher(
             DiagnosticArray, topics.DIAGNOSTICS.name, topics.DIAGNOSTICS.qos
         )
-        self._state_sub = self.create_subscription(
-            PlatformState, topics.STATE.name, self._on_state, topics.STATE.qos
-        )
-        self._take_in_tick = values["loop_mode"] == "inline"
+        self._io: RtIo | None = None
+        self._raw_state_sub = None
+        self._io_note = self._make_rt_io(values["rt_io"])
+        if self._io is None:
+            self._state_sub = self.create_subscription(
+                PlatformState, topics.STATE.name, self._on_state, topics.STATE.qos
+            )
+        self._take_in_tick = self._io is not None or values["loop_mode"] == "inline"
         self.create_subscription(
             CableBreak, topics.CABLE_BREAK.name, self._on_break, topics.CABLE_BREAK.qos
         )
@@ -225,8 +237,36 @@ class ForceNode(Node):
         self.get_logger().info(
             f"robot {self.robot.name}: n={self.robot.n}, m={self.robot.m}, "
             f"method={values['method']}, {self.rt_params.control_rate:.0f} Hz "
-            f"({values['loop_mode']} loop), distribution: {self.distributor.backend_note}"
+            f"({values['loop_mode']} loop), distribution: {self.distributor.backend_note}, "
+            f"I/O: {self._io_note}"
         )
+
+    def _make_rt_io(self, choice: str) -> str:
+        """The compiled take/publish (rt_io.py) when chosen and built; returns what runs.
+
+        Its state subscription is an rcl subscription of this node that no executor sees
+        (as ros2_control's realtime loop keeps its I/O away from the executor): the loop
+        takes every state itself, and the executor is left with the rare callbacks."""
+        if choice == "rclpy":
+            return "rclpy"
+        lib, why = load_rt_io()
+        if lib is None:
+            if choice == "compiled":
+                raise CdprError(f"rt_io 'compiled': {why}")
+            return f"rclpy ({why})"
+        check_is_valid_msg_type(PlatformState)
+        with self.handle:
+            self._raw_state_sub = _rclpy.Subscription(
+                self.handle, PlatformState, topics.STATE.name,
+                topics.STATE.qos.get_c_qos_profile(),
+            )  # fmt: skip
+        threaded = bool(self.get_parameter("publisher_thread").value)
+        prio = int(self.get_parameter("fifo_priority").value)
+        self._io = RtIo(
+            self.robot, self._raw_state_sub, self.pub_setpoint, self.pub_effort,
+            threaded=threaded, fifo_priority=max(prio - 1, 0),
+        )  # fmt: skip
+        return "compiled" + (" (publisher thread)" if threaded else "")
 
     def start(self) -> None:
         if self._thread is not None:
@@ -248,6 +288,12 @@ class ForceNode(Node):
         self._running = False
         if self._thread is not None and self._thread.is_alive():
             self._thread.join(timeout=1.0)
+        if self._io is not None and (self._thread is None or not self._thread.is_alive()):
+            self._io.close()
+            self._io = None
+        if self._raw_state_sub is not None and self._io is None:
+            self._raw_state_sub.destroy_when_not_in_use()
+            self._raw_state_sub = None
 
     # ---- configuration ----------------------------------------------------------------
     def _on_set(self, params: list) -> SetParametersResult:
@@ -284,7 +330,8 @@ class ForceNode(Node):
             source = info["source_timestamp"]
             if info["received_timestamp"] > 0:  # wall clock -> this process's monotonic clock
                 rx -= max(0.0, (time.time_ns() - info["received_timestamp"]) * 1e-9)
-        self.latest_state = (x, xd, msg.header.stamp, rx, tuple(msg.cable_intact), source)
+        stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        self.latest_state = (x, xd, stamp, rx, tuple(msg.cable_intact), source)
 
     def _on_break(self, msg: CableBreak) -> None:
         if msg.cable_index >= self.robot.m:
@@ -322,27 +369,40 @@ class ForceNode(Node):
         phase-locked to the state stream (PhaseLock); ``executor``: see spin_inline
         (None: loop_mode 'thread', the executor spins in the main thread)."""
         self._realtime()
-        lock = PhaseLock(float(self.get_parameter("state_sync").value))
-        busy = executor is not None and bool(self.get_parameter("busy_wait").value)
+        io = self._io
+        trigger = executor is None and io is not None and self.get_parameter("state_trigger").value
+        if trigger:
+            io.watch_states()
+        lock = PhaseLock(0.0 if trigger else float(self.get_parameter("state_sync").value))
+        busy = bool(self.get_parameter("busy_wait").value)
+        spin = _BUSY_WAIT if busy else 0.0
+        # With the compiled I/O no state callback can run into the deadline: the executor's
+        # wait is the loop's only sleep.
+        margin = _CALLBACK_MARGIN if self._io is None else _EARLY_START
         clock = time.monotonic
         deadline = clock()
         while self._running and rclpy.ok(context=self.context):
             try:
                 self.tick()
-            except RCLError:
+            except (RCLError, RtIoError):
                 if rclpy.ok(context=self.context):
                     raise
                 return  # shutting down: the publishers' context is gone
             period = 1.0 / self.rt_params.control_rate
             deadline += period + lock.shift(self._tick_state, self._stats.last_t, period)
             if executor is not None:
-                while (left := deadline - clock()) > _CALLBACK_MARGIN:
-                    executor.spin_once(timeout_sec=left - _CALLBACK_MARGIN)
+                while (left := deadline - clock()) > margin:
+                    executor.spin_once(timeout_sec=left - margin)
             left = deadline - clock()
-            if left > 0 and busy:
+            if trigger:
+                if left > 0 and io.wait_state(deadline, spin):
+                    deadline = clock()  # a new state: its cycle now, the grid from here
+                elif left < -period:
+                    deadline = clock()
+            elif left > 0 and busy and executor is not None:
                 while clock() < deadline:
                     pass  # the wake-up of a sleep is up to ~0.2 ms late on a loaded VM
-            elif left > 0:
+            elif left > _EARLY_START:
                 time.sleep(left)
             elif left < -period:  # far behind: resynchronise instead of bursting
                 deadline = clock()
@@ -388,6 +448,15 @@ class ForceNode(Node):
 
         # called from the 2 kHz tick
         """
+        if self._io is not None:
+            try:
+                state = self._io.take_states()
+            finally:
+                if self._io.state.rejected:
+                    self._warn(f"dropped platform state: {self._io.rejection()}")
+            if state is not None:
+                self.latest_state = state
+            return
         handle = self._state_sub.handle
         with handle:
             while (taken := handle.take_message(PlatformState, False)) is not None:
@@ -417,12 +486,18 @@ class ForceNode(Node):
 
     def _publish(self, res, w, compute: float, state, snap: _Snapshot) -> None:
         # called from the 2 kHz tick
+        if self._io is not None:
+            self._io.publish(
+                res, w, snap.distributor.active, compute, state, self._stats.cycles,
+                snap.generation, _METHOD_NAMES[res.producer],
+            )  # fmt: skip
+            return
         msg = self._msg
         now_ns = time.time_ns()
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(now_ns, 1_000_000_000)
         msg.header.frame_id = "base"
         if state is not None:
-            msg.state_stamp = state[2]
+            msg.state_stamp.sec, msg.state_stamp.nanosec = state[2]
             msg.state_source_time = state[5]
         fa = array.array("d", res.forces.tobytes())
         msg.forces = fa
@@ -477,6 +552,8 @@ class ForceNode(Node):
             KeyValue(key="mean_compute_s", value=f"{mean_compute:.6f}"),
             KeyValue(key="method", value=_METHOD_NAMES[self._last_producer]),
             KeyValue(key="backend", value=self.distributor.backend_note),
+            KeyValue(key="rt_io", value=self._io_note),
+            KeyValue(key="dropped_setpoints", value=str(self._io.dropped if self._io else 0)),
             KeyValue(key="stale_state", value=str(self._stale).lower()),
             KeyValue(key="broken_cables", value=str(sorted(self._broken))),
         ]

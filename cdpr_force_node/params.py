@@ -15,12 +15,21 @@ from .distribution import Backend, DistributorConfig, FeasibleMethod, ForceDistr
 from .robot import RobotModel
 from .wrench import FieldGains
 
-__all__ = ["BACKENDS", "FEASIBLE_METHODS", "FORCE_PARAMS", "LOOP_MODES", "METHODS", "ForceParams"]
+__all__ = [
+    "BACKENDS",
+    "FEASIBLE_METHODS",
+    "FORCE_PARAMS",
+    "LOOP_MODES",
+    "METHODS",
+    "RT_IO",
+    "ForceParams",
+]
 
 METHODS = tuple(m.value for m in Method)
 BACKENDS = tuple(b.value for b in Backend)
 FEASIBLE_METHODS = tuple(m.value for m in FeasibleMethod)
 LOOP_MODES = ("inline", "thread", "timer")
+RT_IO = ("auto", "compiled", "rclpy")
 
 
 @dataclass(frozen=True)
@@ -119,6 +128,16 @@ def _spec():  # built lazily so the maths package does not import rclpy at impor
         S("backend", "string", "auto", "who computes the distribution: 'compiled' (the C "
           "kernel, csrc/distribute.c), 'numpy' (the reference modules), 'auto' (compiled when "
           "built and the robot fits: n <= 6, m <= 20)", choices=BACKENDS),
+        S("rt_io", "string", "auto", "how the loop takes the state and publishes the "
+          "setpoint: 'compiled' (csrc/rt_io.c on the rcl handles, no Python message objects "
+          "per cycle), 'rclpy' (message objects), 'auto' (compiled when built); the state is "
+          "taken in the cycle in loop_mode 'inline' only", choices=RT_IO, read_only=True),
+        S("state_trigger", "bool", True, "rt_io 'compiled' with loop_mode 'thread': a new "
+          "state starts a cycle at once and the period grid restarts from it (no cycle is "
+          "later than its deadline; replaces state_sync there)", read_only=True),
+        S("publisher_thread", "bool", True, "rt_io 'compiled': the loop hands each setpoint "
+          "to a publisher thread (SCHED_FIFO one below fifo_priority), as realtime_tools' "
+          "RealtimePublisher does, instead of running the DDS write itself", read_only=True),
         S("p", "double", 20.0, "nearest-corner exponent p of g_j = (L/d_j)^p (eq. 12)",
           low=0.0, high=1.0e6, low_open=True),
         S("f_min", "double", 5.0, "minimum cable force (all cables); default: the robot "

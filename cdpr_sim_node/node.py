@@ -24,6 +24,7 @@ not: ``break_time`` and ``max_duration`` are measured in motion time (from the r
 from __future__ import annotations
 
 import array
+import math
 import os
 import signal
 import threading
@@ -42,13 +43,17 @@ from rcl_interfaces.msg import (
 )
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
+from rclpy.type_support import check_is_valid_msg_type
 from std_msgs.msg import UInt16
 
 from cdpr_force_node.errors import CdprError, ConfigError
 from cdpr_force_node.robot import RobotModel, load_robot
+from cdpr_force_node.rt_io import SimIo
+from cdpr_force_node.rt_io import load as load_rt_io
 from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
 from cdpr_tools.ros_params import ParamSpec, check_value
 from cdpr_tools.topics import CABLE_BREAK, REQUEST_BREAK, SETPOINT, STATE
@@ -253,6 +258,18 @@ PARAMS: tuple[ParamSpec, ...] = (
         read_only=True,
     ),
     ParamSpec(
+        "rt_io",
+        "string",
+        "auto",
+        "How the stepping thread gets setpoints and publishes states: 'compiled' (the force "
+        "node's csrc/rt_io.c on the rcl handles: it takes the newest setpoint itself each "
+        "step, no 2 kHz Python callback), 'rclpy' (message objects, a subscription "
+        "callback), 'auto' (compiled when built) [-]",
+        unit="",
+        choices=("auto", "compiled", "rclpy"),
+        read_only=True,
+    ),
+    ParamSpec(
         "frame_id",
         "string",
         "base",
@@ -282,6 +299,7 @@ class Params:
     wait_for_subscribers: int
     lockstep_timeout: float
     fifo_priority: int
+    rt_io: str
     frame_id: str
 
     @classmethod
@@ -392,7 +410,12 @@ class SimNode(Node):
         self._state_msg = self._new_state_msg()
         self._pub_state = self.create_publisher(PlatformState, STATE.name, STATE.qos)
         self._pub_break = self.create_publisher(CableBreak, CABLE_BREAK.name, CABLE_BREAK.qos)
-        self.create_subscription(WinchSetpoint, SETPOINT.name, self._on_setpoint, SETPOINT.qos)
+        self._io: SimIo | None = None
+        self._raw_setpoint_sub = None
+        self._warned: dict[str, float] = {}
+        self.io_note = self._make_rt_io(p.rt_io)
+        if self._io is None:
+            self.create_subscription(WinchSetpoint, SETPOINT.name, self._on_setpoint, SETPOINT.qos)
         self.create_subscription(
             UInt16, REQUEST_BREAK.name, self._on_request_break, REQUEST_BREAK.qos
         )
@@ -401,8 +424,29 @@ class SimNode(Node):
         self.get_logger().info(
             f"robot {robot.name} (dof {robot.dof}, {robot.m} cables) from "
             f"{resolve_robot_file(p.robot_file)}; "
-            f"dt {p.step_size} s, x0 {np.round(x0, 6).tolist()}, {start}"
+            f"dt {p.step_size} s, x0 {np.round(x0, 6).tolist()}, {start}; I/O: {self.io_note}"
         )
+
+    def _make_rt_io(self, choice: str) -> str:
+        """The compiled setpoint take and state publish when chosen and built (the force
+        node's rt_io); its setpoint subscription is in no executor: the stepping thread
+        takes the newest setpoint itself."""
+        if choice == "rclpy":
+            return "rclpy"
+        lib, why = load_rt_io()
+        if lib is None:
+            if choice == "compiled":
+                raise ConfigError(f"rt_io 'compiled': {why}")
+            return f"rclpy ({why})"
+        check_is_valid_msg_type(WinchSetpoint)
+        with self.handle:
+            self._raw_setpoint_sub = _rclpy.Subscription(
+                self.handle, WinchSetpoint, SETPOINT.name, SETPOINT.qos.get_c_qos_profile()
+            )
+        self._io = SimIo(self.robot, self._raw_setpoint_sub, self._pub_state)
+        self._io.set_frame_id(self.rt_params.frame_id)
+        self._io.watch()
+        return "compiled"
 
     # ---------------------------------------------------------------- parameters
 
@@ -434,30 +478,44 @@ class SimNode(Node):
         f = np.array(msg.forces, dtype=float)
         m = self.robot.m
         if f.shape != (m,):
-            self.get_logger().warning(
-                f"setpoint rejected: {f.size} forces for {m} cables; keeping the previous command",
-                throttle_duration_sec=_WARN_PERIOD_S,
-            )
+            self._reject(f"{f.size} forces for {m} cables")
             return
         if not np.all(np.isfinite(f)):
-            self.get_logger().warning(
-                "setpoint rejected: NaN/Inf force; keeping the previous command",
-                throttle_duration_sec=_WARN_PERIOD_S,
-            )
+            self._reject("NaN/Inf force")
             return
-        if np.any(f < 0.0):
+        stamp = msg.state_stamp.sec * 1_000_000_000 + msg.state_stamp.nanosec
+        self._accept(f, msg.method, stamp, bool(np.any(f < 0.0)))
+
+    def _take_setpoints(self) -> None:
+        """The compiled twin of _on_setpoint: the newest valid setpoint, taken in the
+        stepping thread. # called from the 1 kHz stepping thread"""
+        f = self._io.take_setpoints()
+        c = self._io.command
+        if c.rejected:
+            self._reject(self._io.rejection())
+        if f is not None:
+            self._accept(f, c.method, c.state_stamp_ns, bool(c.negative))
+
+    def _reject(self, why: str) -> None:
+        now = time.monotonic()  # throttled per reason: one call site, several reasons
+        if now - self._warned.get(why, -math.inf) >= _WARN_PERIOD_S:
+            self._warned[why] = now
+            self.get_logger().warning(f"setpoint rejected: {why}; keeping the previous command")
+
+    def _accept(self, f: FloatArray, method: int, state_stamp_ns: int, negative: bool) -> None:
+        if negative:
             self.get_logger().warning(
                 "setpoint has negative forces: applied as 0 N (cables cannot push)",
                 throttle_duration_sec=_WARN_PERIOD_S,
             )
         if self.latest_command is None and (
-            msg.method == WinchSetpoint.METHOD_SAFE_HOLD
+            method == WinchSetpoint.METHOD_SAFE_HOLD
             or self._pub_state.get_subscription_count() < self.rt_params.wait_for_subscribers
         ):
             return  # controller without state yet, or a listener not matched: keep holding
         self.latest_command = f
         # Lockstep: the answer to the latest state is in; the stepping thread may go on.
-        if msg.state_stamp.sec * 1_000_000_000 + msg.state_stamp.nanosec >= self._awaited_stamp_ns:
+        if state_stamp_ns >= self._awaited_stamp_ns:
             self._answered.set()
 
     def _on_request_break(self, msg: UInt16) -> None:
@@ -481,6 +539,10 @@ class SimNode(Node):
         self._stop.set()
         if self._thread.is_alive():
             self._thread.join(timeout)
+        if self._io is not None and not self._thread.is_alive():
+            self._io.close()
+            self._io = None
+            self._raw_setpoint_sub.destroy_when_not_in_use()
 
     def _run(self) -> None:
         """Step at absolute deadlines anchor + k dt / realtime_factor (monotonic clock)."""
@@ -507,6 +569,8 @@ class SimNode(Node):
                 if late > _MAX_LAG_S * 1e9 or p.realtime_factor != rtf:
                     self._reanchors += late > _MAX_LAG_S * 1e9
                     rtf, anchor, anchor_step = p.realtime_factor, now, self.step
+                if self._io is not None:
+                    self._take_setpoints()
                 self._step_once(p, dt, stamp0 + self.step * dt_ns)
                 self.step += 1
                 if self.step % p.publish_every == 0:
@@ -525,16 +589,32 @@ class SimNode(Node):
                 remaining = deadline - time.monotonic_ns()
                 if remaining > 0:
                     time.sleep(remaining * 1e-9)
-                if p.lockstep_timeout > 0.0 and self.latest_command is not None:
-                    if not self._answered.wait(p.lockstep_timeout):
+                if (
+                    p.lockstep_timeout > 0.0
+                    and self.latest_command is not None
+                    and not self._answered.is_set()
+                ):
+                    # Only a wait that blocked pauses wall time: re-anchoring after every step
+                    # would add each wake-up's lateness to the period (0.85x real time).
+                    if not self._wait_answer(p.lockstep_timeout):
                         self._lockstep_misses += 1
-                    anchor, anchor_step = time.monotonic_ns(), self.step  # wall time paused
+                    anchor, anchor_step = time.monotonic_ns(), self.step
         except Exception as err:  # a bug: report it and let main() exit non-zero
             self.failed = True
             self.get_logger().fatal(f"stepping thread died at step {self.step}: {err!r}")
             raise
         finally:
             self.finished.set()
+
+    def _wait_answer(self, timeout: float) -> bool:
+        """Wait until the setpoint answering the latest state is in (lockstep)."""
+        if self._io is None:
+            return self._answered.wait(timeout)
+        end = time.monotonic() + timeout
+        while not self._answered.is_set() and time.monotonic() < end:
+            if self._io.wait(end):
+                self._take_setpoints()
+        return self._answered.is_set()
 
     def _step_once(self, p: Params, dt: float, stamp_ns: int) -> None:
         """One integration step with breaks applied first (called from the 1 kHz thread)."""
@@ -584,6 +664,12 @@ class SimNode(Node):
         """Fill the preallocated message from latest_state and publish (1 kHz thread)."""
         self._answered.clear()
         self._awaited_stamp_ns = stamp_ns
+        if self._io is not None:
+            self._io.publish_state(
+                stamp_ns, self.step, self.latest_state.intact, self.latest_state.applied_forces,
+                **state_fields(self.robot, self.latest_state),
+            )  # fmt: skip
+            return
         fill_state_msg(self._state_msg, self.robot, self.latest_state, self.step, stamp_ns)
         self._pub_state.publish(self._state_msg)
 
@@ -604,11 +690,9 @@ class SimNode(Node):
         return stats
 
 
-def fill_state_msg(
-    msg: PlatformState, robot: RobotModel, state: SimState, step: int, stamp_ns: int
-) -> None:
-    """Write ``state`` into a PlatformState (planar: z = 0, quaternion from theta)."""
-    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+def state_fields(robot: RobotModel, state: SimState) -> dict[str, Any]:
+    """The vectors of a PlatformState [SI]: r, q (x, y, z, w), v, omega, a, omega_dot,
+    rpy, rpy_rate (planar: z = 0, quaternion from theta)."""
     x, v, a = state.x, state.x_dot, state.x_ddot
     if robot.dof == 6:
         r, rd, rdd, rpy, rpy_rate = x[:3], v[:3], a[:3], x[3:], v[3:]
@@ -617,15 +701,27 @@ def fill_state_msg(
         theta, theta_dot = (x[2], v[2]) if robot.dof == 3 else (0.0, 0.0)
         rpy, rpy_rate = (0.0, 0.0, theta), (0.0, 0.0, theta_dot)
     omega, omega_dot = angular_kinematics(robot, state)
-    _set_xyz(msg.pose.position, r)
+    return dict(
+        r=r, q=quaternion_from_rpy(*rpy), v=rd, omega=omega, a=rdd, omega_dot=omega_dot,
+        rpy=rpy, rpy_rate=rpy_rate,
+    )  # fmt: skip
+
+
+def fill_state_msg(
+    msg: PlatformState, robot: RobotModel, state: SimState, step: int, stamp_ns: int
+) -> None:
+    """Write ``state`` into a PlatformState (the fields of state_fields)."""
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+    f = state_fields(robot, state)
+    _set_xyz(msg.pose.position, f["r"])
     q = msg.pose.orientation
-    q.x, q.y, q.z, q.w = quaternion_from_rpy(*rpy)
-    _set_xyz(msg.twist.linear, rd)
-    _set_xyz(msg.twist.angular, omega)
-    _set_xyz(msg.accel.linear, rdd)
-    _set_xyz(msg.accel.angular, omega_dot)
-    msg.rpy = array.array("d", map(float, rpy))
-    msg.rpy_rate = array.array("d", map(float, rpy_rate))
+    q.x, q.y, q.z, q.w = (float(c) for c in f["q"])
+    _set_xyz(msg.twist.linear, f["v"])
+    _set_xyz(msg.twist.angular, f["omega"])
+    _set_xyz(msg.accel.linear, f["a"])
+    _set_xyz(msg.accel.angular, f["omega_dot"])
+    msg.rpy = array.array("d", map(float, f["rpy"]))
+    msg.rpy_rate = array.array("d", map(float, f["rpy_rate"]))
     msg.cable_intact = state.intact.tolist()
     msg.applied_forces = array.array("d", state.applied_forces.tobytes())
     msg.step = step
@@ -662,8 +758,10 @@ def main(args: list[str] | None = None) -> int:
     node: SimNode | None = None
     code = 0
     try:
-        executor = _make_executor()()
         node = SimNode()
+        # With the compiled I/O the executor only serves break requests and parameters:
+        # the single-threaded one keeps the GIL away from the stepping thread.
+        executor = SingleThreadedExecutor() if node.io_note == "compiled" else _make_executor()()
         executor.add_node(node)
         node.start()
         while rclpy.ok() and not node.finished.is_set():

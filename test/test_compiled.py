@@ -1,4 +1,4 @@
-"""The compiled kernel's own concerns: its rank test against numpy's SVD, its fallback to
+"""The compiled kernel's own concerns (and csrc/controller.c against geometry/wrench): its rank test against numpy's SVD, its fallback to
 the numpy path when it is missing or the robot does not fit, and input checks on its entry
 points. (Its results are checked against the independent references by
 test_nearest_corner, test_puncture and test_distributor, which run on both backends.)"""
@@ -18,6 +18,7 @@ from references import nearest_corner_ref
 from strategies import make_problem
 
 from cdpr_force_node import compiled
+from cdpr_force_node.controller import controller_step
 from cdpr_force_node.distribution import (
     Backend,
     DistributorConfig,
@@ -26,6 +27,9 @@ from cdpr_force_node.distribution import (
     Producer,
 )
 from cdpr_force_node.errors import InputError
+from cdpr_force_node.geometry import structure_matrix
+from cdpr_force_node.robot import load_robot, resolve_robot_file, robot_from_dict
+from cdpr_force_node.wrench import FieldGains, desired_wrench
 
 
 def _compiled(n, lo, hi, **cfg) -> ForceDistributor:
@@ -117,9 +121,10 @@ def test_baseline_build_without_cpu_clones_matches_the_references(tmp_path, monk
     cc = shutil.which("cc") or shutil.which("gcc")
     if cc is None:
         pytest.skip("no C compiler")
-    src = Path(compiled.__file__).parent / "csrc" / "distribute.c"
+    csrc = Path(compiled.__file__).parent / "csrc"
+    src = [str(csrc / "distribute.c"), str(csrc / "controller.c")]
     lib = tmp_path / "libdistribute_baseline.so"
-    cmd = [cc, "-O3", "-fno-math-errno", "-shared", "-fPIC", "-DCDPR_NO_CLONES", str(src)]
+    cmd = [cc, "-O3", "-fno-math-errno", "-shared", "-fPIC", "-DCDPR_NO_CLONES", *src]
     subprocess.run([*cmd, "-o", str(lib), "-lm"], check=True)
     monkeypatch.setattr(compiled, "_lib", compiled.bind(ctypes.CDLL(str(lib))))
     for k in range(60):
@@ -134,3 +139,80 @@ def test_baseline_build_without_cpu_clones_matches_the_references(tmp_path, monk
             if a.producer is Producer.NEAREST_CORNER and np.linalg.cond(pr.AT) < 1e3:
                 ref = nearest_corner_ref(pr.AT, pr.w, pr.lo, pr.hi, 8.0)
                 np.testing.assert_allclose(a.forces, ref, rtol=0, atol=1e-8 * pr.hi.max())
+
+
+def _random_robot(rng: np.random.Generator, dof: int, m: int):
+    d = 3 if dof == 6 else 2
+    spec = dict(
+        name=f"random_dof{dof}",
+        dof=dof,
+        base_anchors=rng.uniform(-2.0, 2.0, (m, d)).tolist(),
+        f_min=1.0,
+        f_max=100.0,
+        mass=float(rng.uniform(0.5, 20.0)),
+        gravity=rng.normal(0.0, 5.0, d).tolist(),
+    )
+    if dof != 2:
+        spec["platform_anchors"] = rng.uniform(-0.3, 0.3, (m, d)).tolist()
+    if dof == 3:
+        spec["inertia"] = float(rng.uniform(0.01, 1.0))
+    if dof == 6:
+        q = rng.normal(size=(3, 3))
+        spec["inertia"] = (q @ q.T + 0.1 * np.eye(3)).tolist()  # symmetric positive definite
+    return robot_from_dict(spec)
+
+
+@settings(max_examples=150, deadline=None)
+@given(seed=st.integers(0, 2**31), dof=st.sampled_from([2, 3, 6]), m=st.integers(1, 10))
+def test_compiled_controller_equals_geometry_and_wrench(seed, dof, m):
+    """csrc/controller.c against geometry.structure_matrix (eq. 3) and wrench.desired_wrench
+    (eqs. 4, 14, 15): random robots, poses on both sides of the conic switch rho0,
+    velocities with gyroscopic terms."""
+    rng = np.random.default_rng(seed)
+    robot = _random_robot(rng, dof, m)
+    size = robot.pose_size
+    gains = FieldGains(*rng.uniform(0.1, 500.0, 6))
+    goal = rng.uniform(-1.0, 1.0, size)
+    x = goal + rng.normal(0.0, 0.3, size) * rng.choice([0.1, 1.0, 5.0])
+    x_dot = rng.normal(0.0, 2.0, size)
+    cc = compiled.CompiledController(robot, goal, gains)
+    AT, w = np.full((robot.n, m), np.nan), np.full(robot.n, np.nan)
+    assert cc.wrench(x, x_dot, AT, w) == 0
+    np.testing.assert_allclose(AT, structure_matrix(robot, x), rtol=0, atol=1e-13)
+    w_ref = desired_wrench(robot, x, x_dot, goal, gains)
+    np.testing.assert_allclose(w, w_ref, rtol=1e-12, atol=1e-12 * (1.0 + np.abs(w_ref).max()))
+
+
+@pytest.mark.parametrize("robot_file", ["paper_r2_frame.yaml", "ipanema1.yaml"])
+def test_compiled_controller_step_equals_the_numpy_step(robot_file):
+    """controller_step on the compiled backend (C geometry, wrench and kernel) against the
+    all-numpy backend, along poses across the robot's workspace, and the same safe hold
+    with the same reason at a singular pose (the platform on a base anchor)."""
+    robot = load_robot(resolve_robot_file(f"config/robots/{robot_file}"))
+    rng = np.random.default_rng(7)
+    gains = FieldGains()
+    lo, hi = robot.f_min, robot.f_max
+    dists = {
+        b: ForceDistributor(robot.n, lo, hi, DistributorConfig(backend=b, p=20.0))
+        for b in (Backend.COMPILED, Backend.NUMPY)
+    }
+    goal = np.zeros(robot.pose_size)
+    goal[: robot.b.shape[1]] = robot.b.mean(axis=0)
+    for _ in range(200):
+        x = goal + rng.normal(0.0, 0.2, robot.pose_size)
+        x_dot = rng.normal(0.0, 0.5, robot.pose_size)
+        a, wa = controller_step(robot, dists[Backend.COMPILED], x, x_dot, goal, gains)
+        b, wb = controller_step(robot, dists[Backend.NUMPY], x, x_dot, goal, gains)
+        assert a.producer is b.producer
+        np.testing.assert_allclose(wa, wb, rtol=1e-12, atol=1e-9)
+        np.testing.assert_allclose(a.forces, b.forces, rtol=0, atol=1e-8 * hi.max())
+    x = goal.copy()
+    x[: robot.b.shape[1]] = robot.b[1] - robot.p[1]  # cable 1 has zero length
+    a, _ = controller_step(robot, dists[Backend.COMPILED], x, goal * 0, goal, gains)
+    b, _ = controller_step(robot, dists[Backend.NUMPY], x, goal * 0, goal, gains)
+    assert a.producer is b.producer is Producer.SAFE_HOLD
+    assert a.status == b.status and "cable 1 has zero length" in a.status
+    np.testing.assert_array_equal(a.forces, b.forces)
+    x[0] = np.nan
+    a, _ = controller_step(robot, dists[Backend.COMPILED], x, goal * 0, goal, gains)
+    assert a.producer is Producer.SAFE_HOLD and "NaN" in a.status

@@ -166,11 +166,13 @@ def test_remove_cable_zeroes_it_and_distributes_over_the_rest(backend, pr, data)
         np.testing.assert_allclose(res.forces[keep], f_p, rtol=0, atol=1e-12 * pr.hi.max())
     else:
         assert res.producer is Producer.NEAREST_CORNER and not res.wrench_met
+        # the two backends round d_j differently: ~eps cond^2 relative, times p in f
+        rel = max(1e-11, 8.0 * 1e-14 * np.linalg.cond(AT_r) ** 2)
         np.testing.assert_allclose(
             res.forces[keep],
             nearest_corner(AT_r, pr.w, lo_r, hi_r, 8.0),
             rtol=0,
-            atol=1e-12 * pr.hi.max(),
+            atol=rel * pr.hi.max(),
         )
         if _cls(AT_r, pr.w, lo_r, hi_r) == -1 and AT_r.shape[1] >= pr.n:
             ref = nearest_corner_ref(AT_r, pr.w, lo_r, hi_r, 8.0)

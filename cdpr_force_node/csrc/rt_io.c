@@ -1,0 +1,521 @@
+#define _GNU_SOURCE /* sem_clockwait */
+/* The force node's real-time I/O: take PlatformState and publish WinchSetpoint and the
+ * effort Float64MultiArray straight on the rcl handles rclpy created, with C messages
+ * allocated once. It skips what rclpy does per message in Python (building and
+ * converting message objects: ~36 us per take, ~25 us per publish on top of the DDS
+ * write here), not what rcl and the middleware do. Loaded with ctypes by
+ * cdpr_force_node/rt_io.py; held equal to the rclpy path by test/test_rt_io.py.
+ *
+ * Publishing can go through a publisher thread, as realtime_tools' RealtimePublisher does
+ * for ros2_controllers: the loop copies the setpoint into a ring slot and posts; the thread
+ * runs rcl_publish (the DDS write, ~25 us per message here) off the loop's path. The ring
+ * keeps every setpoint in order while the thread is at most CDPR_IO_RING cycles behind;
+ * beyond that the newest are dropped and counted (never the loop waits).
+ *
+ * One control loop thread owns a cdpr_io_t (take, publish); the publisher thread only
+ * reads the slots the loop has released.
+ */
+#include <errno.h>
+#include <math.h>
+#include <pthread.h>
+#include <sched.h>
+#include <semaphore.h>
+#include <stdatomic.h>
+#include <time.h>
+#include <stdio.h>
+#include <stdint.h>
+#include <stdlib.h>
+#include <string.h>
+
+#include "cdpr_msgs/msg/platform_state.h"
+#include "cdpr_msgs/msg/winch_setpoint.h"
+#include "rcl/error_handling.h"
+#include "rcl/publisher.h"
+#include "rcl/subscription.h"
+#include "rcutils/error_handling.h"
+#include "rosidl_runtime_c/primitives_sequence_functions.h"
+#include "rosidl_runtime_c/string_functions.h"
+#include "std_msgs/msg/float64_multi_array.h"
+#include "std_msgs/msg/multi_array_dimension.h"
+
+#define CDPR_IO_MAX_CABLES 64
+#define CDPR_IO_MAX_POSE 6
+#define CDPR_IO_RING 64 /* setpoints in flight to the publisher thread (32 ms at 2 kHz) */
+#define CDPR_IO_NAME 32
+
+/* Codes of cdpr_state_t.error: why the last rejected state was rejected. */
+enum {
+  CDPR_IO_STATE_OK = 0,
+  CDPR_IO_STATE_WRONG_ROBOT = 1, /* dof or number of cables differ from the robot's */
+  CDPR_IO_STATE_SHORT_RPY = 2,   /* rpy / rpy_rate too short for the dof */
+  CDPR_IO_STATE_BAD_RPY = 3,     /* rpy / rpy_rate have the wrong length */
+  CDPR_IO_STATE_NOT_FINITE = 4,  /* NaN or Inf in the pose or its rate */
+};
+
+/* The latest valid state in the robot's pose coordinates: the C twin of
+ * node.pose_from_state plus the fields the loop keeps (cdpr_force_node/rt_io.py). */
+typedef struct {
+  double x[CDPR_IO_MAX_POSE];  /* pose coordinates [m, rad] */
+  double xd[CDPR_IO_MAX_POSE]; /* their rates [m/s, rad/s] */
+  int64_t source_ns;           /* DDS source timestamp [ns since epoch] */
+  int64_t received_ns;         /* DDS receive timestamp [ns since epoch] */
+  int32_t stamp_sec;           /* header.stamp */
+  uint32_t stamp_nanosec;
+  int32_t n_intact;            /* entries of intact (0: the sim sent none) */
+  uint8_t intact[CDPR_IO_MAX_CABLES];
+  int32_t taken;    /* states taken by the last call */
+  int32_t rejected; /* of those, rejected (error says why for the last one) */
+  int32_t error;
+  int32_t error_dof; /* dof and cable count of the last rejected state */
+  int32_t error_cables;
+} cdpr_state_t;
+
+/* One setpoint as the loop hands it over; the arrays have m (forces, active) or
+ * n (wrenches) entries. */
+typedef struct {
+  const double *forces;   /* [N] */
+  const uint8_t *active;  /* 0/1 per cable */
+  const double *desired;  /* w [N, N m] */
+  const double *achieved; /* -A^T f [N, N m] */
+  const char *method_name;
+  int64_t stamp_ns;        /* header.stamp [ns since epoch] */
+  int64_t state_source_ns; /* [ns since epoch] */
+  double residual_norm;
+  double compute_time; /* [s] */
+  uint64_t cycle;
+  int32_t state_sec;
+  uint32_t state_nanosec;
+  uint32_t generation;
+  uint8_t method;
+  uint8_t wrench_met;
+} cdpr_setpoint_t;
+
+/* The newest valid setpoint taken by the simulator (cdpr_sim_node: its _on_setpoint). */
+typedef struct {
+  double forces[CDPR_IO_MAX_CABLES]; /* [N] */
+  int64_t state_stamp_ns;            /* the state it answers [ns since epoch] */
+  int32_t taken, rejected;
+  int32_t error;      /* CDPR_IO_COMMAND_*: why the last rejected one was rejected */
+  int32_t error_size; /* its number of forces */
+  uint8_t method;
+  uint8_t negative; /* the kept one has forces < 0 (applied as 0 N) */
+} cdpr_command_t;
+
+enum { CDPR_IO_COMMAND_SIZE = 1, CDPR_IO_COMMAND_NOT_FINITE = 2 };
+
+/* A platform state as the simulator computed it (cdpr_sim_node.node.fill_state_msg). */
+typedef struct {
+  double r[3], q[4], v[3], omega[3], a[3], omega_dot[3]; /* SI, quaternion (x, y, z, w) */
+  double rpy[3], rpy_rate[3];                              /* [rad], [rad/s] */
+  const uint8_t *intact;                                   /* m */
+  const double *applied;                                   /* m [N] */
+  int64_t stamp_ns;
+  uint64_t step;
+} cdpr_platform_t;
+
+/* A setpoint copied out of the loop's buffers, waiting for the publisher thread. */
+typedef struct {
+  double forces[CDPR_IO_MAX_CABLES];
+  uint8_t active[CDPR_IO_MAX_CABLES];
+  double desired[CDPR_IO_MAX_POSE], achieved[CDPR_IO_MAX_POSE];
+  char method_name[CDPR_IO_NAME];
+  cdpr_setpoint_t head; /* the scalars; its pointers point into this slot */
+  const rcl_publisher_t *setpoint_pub, *effort_pub;
+} slot_t;
+
+typedef struct {
+  cdpr_msgs__msg__PlatformState state;     /* taken (force node) */
+  cdpr_msgs__msg__PlatformState state_out; /* published (simulator) */
+  cdpr_msgs__msg__WinchSetpoint setpoint;  /* published (force node) */
+  cdpr_msgs__msg__WinchSetpoint command;   /* taken (simulator) */
+  std_msgs__msg__Float64MultiArray effort;
+  int32_t dof, pose_size, m, n;
+  char error[1024]; /* the rcl error of the last failed call */
+  /* publisher thread */
+  int threaded;
+  pthread_t thread;
+  sem_t ready;
+  atomic_int stop;
+  atomic_int thread_error; /* rcl code of a failed publish in the thread (0: none) */
+  atomic_ullong head, tail;  /* slots written by the loop / published by the thread */
+  atomic_ullong dropped;
+  slot_t ring[CDPR_IO_RING];
+  /* state arrivals, posted by the middleware's listener thread (a semaphore: no lock
+   * that a preempted listener could hold while the loop waits for it) */
+  sem_t arrival;
+  int arrival_ready;
+  const rcl_subscription_t *watched;
+} cdpr_io_t;
+
+static int32_t publish_now(cdpr_io_t *io, const rcl_publisher_t *setpoint_pub,
+                           const rcl_publisher_t *effort_pub, const cdpr_setpoint_t *in);
+
+static void *publisher_main(void *arg) {
+  cdpr_io_t *io = arg;
+  for (;;) {
+    while (sem_wait(&io->ready) != 0 && errno == EINTR) {
+    }
+    unsigned long long tail = atomic_load_explicit(&io->tail, memory_order_relaxed);
+    unsigned long long head = atomic_load_explicit(&io->head, memory_order_acquire);
+    if (tail == head) {
+      if (atomic_load(&io->stop)) return NULL;
+      continue;
+    }
+    slot_t *s = &io->ring[tail % CDPR_IO_RING];
+    int32_t ret = publish_now(io, s->setpoint_pub, s->effort_pub, &s->head);
+    if (ret != 0 && atomic_load(&io->thread_error) == 0) atomic_store(&io->thread_error, ret);
+    atomic_store_explicit(&io->tail, tail + 1, memory_order_release);
+  }
+}
+
+void cdpr_io_destroy(cdpr_io_t *io);
+
+/* Messages for a robot with `dof` (2, 3, 6), pose_size coordinates, m cables and a
+ * wrench of n entries; with `threaded`, a publisher thread (SCHED_FIFO `fifo_priority`
+ * when > 0 and allowed). NULL when the sizes are out of range or memory is short. */
+cdpr_io_t *cdpr_io_create(int32_t dof, int32_t pose_size, int32_t m, int32_t n,
+                          int32_t threaded, int32_t fifo_priority) {
+  if (pose_size < 1 || pose_size > CDPR_IO_MAX_POSE || m < 1 || m > CDPR_IO_MAX_CABLES ||
+      n < 1 || n > CDPR_IO_MAX_POSE)
+    return NULL;
+  cdpr_io_t *io = calloc(1, sizeof *io);
+  if (!io) return NULL;
+  io->dof = dof, io->pose_size = pose_size, io->m = m, io->n = n;
+  std_msgs__msg__Float64MultiArray *e = &io->effort;
+  cdpr_msgs__msg__WinchSetpoint *s = &io->setpoint;
+  /* The sequences keep their sizes: publishing never allocates. */
+  cdpr_msgs__msg__PlatformState *so = &io->state_out;
+  int ok = cdpr_msgs__msg__PlatformState__init(&io->state) &&
+           cdpr_msgs__msg__PlatformState__init(so) &&
+           cdpr_msgs__msg__WinchSetpoint__init(&io->command) &&
+           cdpr_msgs__msg__WinchSetpoint__init(s) && std_msgs__msg__Float64MultiArray__init(e) &&
+           rosidl_runtime_c__double__Sequence__init(&so->rpy, 3) &&
+           rosidl_runtime_c__double__Sequence__init(&so->rpy_rate, 3) &&
+           rosidl_runtime_c__boolean__Sequence__init(&so->cable_intact, (size_t)m) &&
+           rosidl_runtime_c__double__Sequence__init(&so->applied_forces, (size_t)m) &&
+           rosidl_runtime_c__String__assign(&s->header.frame_id, "base") &&
+           rosidl_runtime_c__double__Sequence__init(&s->forces, (size_t)m) &&
+           rosidl_runtime_c__boolean__Sequence__init(&s->cable_active, (size_t)m) &&
+           rosidl_runtime_c__double__Sequence__init(&s->desired_wrench, (size_t)n) &&
+           rosidl_runtime_c__double__Sequence__init(&s->achieved_wrench, (size_t)n) &&
+           std_msgs__msg__MultiArrayDimension__Sequence__init(&e->layout.dim, 1) &&
+           rosidl_runtime_c__String__assign(&e->layout.dim.data[0].label, "cables") &&
+           rosidl_runtime_c__double__Sequence__init(&e->data, (size_t)m);
+  if (!ok) {
+    cdpr_io_destroy(io);
+    return NULL;
+  }
+  e->layout.dim.data[0].size = (uint32_t)m;
+  e->layout.dim.data[0].stride = (uint32_t)m;
+  so->dof = (uint8_t)dof;
+  if (sem_init(&io->arrival, 0, 0) != 0) {
+    cdpr_io_destroy(io);
+    return NULL;
+  }
+  io->arrival_ready = 1;
+  if (threaded) {
+    if (sem_init(&io->ready, 0, 0) != 0) {
+      cdpr_io_destroy(io);
+      return NULL;
+    }
+    if (pthread_create(&io->thread, NULL, publisher_main, io) != 0) {
+      sem_destroy(&io->ready);
+      cdpr_io_destroy(io);
+      return NULL;
+    }
+    io->threaded = 1;
+    if (fifo_priority > 0) {
+      struct sched_param sp = {.sched_priority = fifo_priority};
+      pthread_setschedparam(io->thread, SCHED_FIFO, &sp); /* not allowed: stays normal */
+    }
+  }
+  return io;
+}
+
+/* Publish what is queued, then stop the publisher thread (before rclpy destroys the
+ * publishers). Idempotent. */
+void cdpr_io_stop(cdpr_io_t *io) {
+  if (!io || !io->threaded) return;
+  atomic_store(&io->stop, 1);
+  sem_post(&io->ready);
+  pthread_join(io->thread, NULL);
+  sem_destroy(&io->ready);
+  io->threaded = 0;
+}
+
+/* Setpoints the ring had no room for, and queued but not yet published. */
+uint64_t cdpr_io_dropped(const cdpr_io_t *io) { return atomic_load(&io->dropped); }
+uint64_t cdpr_io_queued(const cdpr_io_t *io) {
+  return atomic_load(&io->head) - atomic_load(&io->tail);
+}
+
+void cdpr_io_unwatch(cdpr_io_t *io);
+
+void cdpr_io_destroy(cdpr_io_t *io) {
+  if (!io) return;
+  cdpr_io_stop(io);
+  cdpr_io_unwatch(io);
+  if (io->arrival_ready) sem_destroy(&io->arrival);
+  cdpr_msgs__msg__PlatformState__fini(&io->state);
+  cdpr_msgs__msg__PlatformState__fini(&io->state_out);
+  cdpr_msgs__msg__WinchSetpoint__fini(&io->command);
+  cdpr_msgs__msg__WinchSetpoint__fini(&io->setpoint);
+  std_msgs__msg__Float64MultiArray__fini(&io->effort);
+  free(io);
+}
+
+const char *cdpr_io_error(const cdpr_io_t *io) { return io->error; }
+
+static int32_t failed(cdpr_io_t *io, rcl_ret_t ret) {
+  snprintf(io->error, sizeof io->error, "%s", rcl_get_error_string().str);
+  rcl_reset_error();
+  return (int32_t)ret;
+}
+
+/* The pose coordinates of node.pose_from_state: planar (x, y), planar with yaw
+ * (x, y, rpy[2]) or spatial (x, y, z, rpy). */
+static int32_t decode(const cdpr_io_t *io, const cdpr_msgs__msg__PlatformState *s, cdpr_state_t *o) {
+  const size_t m = s->cable_intact.size;
+  if (s->dof != io->dof || (m != 0 && m != (size_t)io->m)) return CDPR_IO_STATE_WRONG_ROBOT;
+  const geometry_msgs__msg__Point *p = &s->pose.position;
+  const geometry_msgs__msg__Vector3 *v = &s->twist.linear;
+  const double *rpy = s->rpy.data, *rate = s->rpy_rate.data;
+  const size_t nr = s->rpy.size, nrr = s->rpy_rate.size;
+  double x[CDPR_IO_MAX_POSE], xd[CDPR_IO_MAX_POSE];
+  int k = 0;
+  if (io->dof == 2) {
+    x[0] = p->x, x[1] = p->y, xd[0] = v->x, xd[1] = v->y, k = 2;
+  } else if (io->dof == 3) {
+    if (nr < 3 || nrr < 3) return CDPR_IO_STATE_SHORT_RPY;
+    x[0] = p->x, x[1] = p->y, x[2] = rpy[2];
+    xd[0] = v->x, xd[1] = v->y, xd[2] = rate[2], k = 3;
+  } else {
+    x[0] = p->x, x[1] = p->y, x[2] = p->z, xd[0] = v->x, xd[1] = v->y, xd[2] = v->z, k = 3;
+    for (size_t i = 0; i < nr && k + (int)i < CDPR_IO_MAX_POSE; ++i) x[k + i] = rpy[i];
+    for (size_t i = 0; i < nrr && k + (int)i < CDPR_IO_MAX_POSE; ++i) xd[k + i] = rate[i];
+    if (k + nr != (size_t)io->pose_size || k + nrr != (size_t)io->pose_size)
+      return CDPR_IO_STATE_BAD_RPY;
+    k = io->pose_size;
+  }
+  if (k != io->pose_size) return CDPR_IO_STATE_BAD_RPY;
+  for (int i = 0; i < k; ++i)
+    if (!isfinite(x[i]) || !isfinite(xd[i])) return CDPR_IO_STATE_NOT_FINITE;
+  memcpy(o->x, x, sizeof x);
+  memcpy(o->xd, xd, sizeof xd);
+  o->stamp_sec = s->header.stamp.sec;
+  o->stamp_nanosec = s->header.stamp.nanosec;
+  o->n_intact = (int32_t)m;
+  for (size_t i = 0; i < m; ++i) o->intact[i] = s->cable_intact.data[i] ? 1 : 0;
+  return CDPR_IO_STATE_OK;
+}
+
+/* Take every waiting PlatformState (read, update, write: the newest valid one ends up
+ * in `out`, older ones are superseded). Returns the rcl code of a failed take, else 0;
+ * out->taken / out->rejected / out->error say what came. */
+int32_t cdpr_io_take_states(cdpr_io_t *io, const rcl_subscription_t *sub, cdpr_state_t *out) {
+  out->taken = out->rejected = 0;
+  if (io->watched) /* what arrived so far is taken now: no wake-up for it */
+    while (sem_trywait(&io->arrival) == 0) {
+    }
+  for (;;) {
+    rmw_message_info_t info = rmw_get_zero_initialized_message_info();
+    rcl_ret_t ret = rcl_take(sub, &io->state, &info, NULL);
+    if (ret == RCL_RET_SUBSCRIPTION_TAKE_FAILED) return 0;
+    if (ret != RCL_RET_OK) return failed(io, ret);
+    out->taken++;
+    int32_t err = decode(io, &io->state, out);
+    if (err != CDPR_IO_STATE_OK) {
+      out->rejected++;
+      out->error = err;
+      out->error_dof = io->state.dof;
+      out->error_cables = (int32_t)io->state.cable_intact.size;
+      continue;
+    }
+    out->source_ns = info.source_timestamp;
+    out->received_ns = info.received_timestamp;
+  }
+}
+
+static int32_t publish_now(cdpr_io_t *io, const rcl_publisher_t *setpoint_pub,
+                           const rcl_publisher_t *effort_pub, const cdpr_setpoint_t *in) {
+  cdpr_msgs__msg__WinchSetpoint *s = &io->setpoint;
+  const int32_t m = io->m, n = io->n;
+  s->header.stamp.sec = (int32_t)(in->stamp_ns / 1000000000);
+  s->header.stamp.nanosec = (uint32_t)(in->stamp_ns % 1000000000);
+  s->state_stamp.sec = in->state_sec;
+  s->state_stamp.nanosec = in->state_nanosec;
+  s->state_source_time = in->state_source_ns;
+  memcpy(s->forces.data, in->forces, (size_t)m * sizeof(double));
+  memcpy(io->effort.data.data, in->forces, (size_t)m * sizeof(double));
+  for (int32_t i = 0; i < m; ++i) s->cable_active.data[i] = in->active[i] != 0;
+  memcpy(s->desired_wrench.data, in->desired, (size_t)n * sizeof(double));
+  memcpy(s->achieved_wrench.data, in->achieved, (size_t)n * sizeof(double));
+  s->method = in->method;
+  if (!s->method_name.data || strcmp(s->method_name.data, in->method_name) != 0)
+    if (!rosidl_runtime_c__String__assign(&s->method_name, in->method_name))
+      return (int32_t)RCL_RET_BAD_ALLOC;
+  s->wrench_met = in->wrench_met != 0;
+  s->residual_norm = in->residual_norm;
+  s->compute_time = in->compute_time;
+  s->cycle = in->cycle;
+  s->param_generation = in->generation;
+  rcl_ret_t ret = rcl_publish(setpoint_pub, s, NULL);
+  if (ret != RCL_RET_OK) return failed(io, ret);
+  ret = rcl_publish(effort_pub, &io->effort, NULL);
+  if (ret != RCL_RET_OK) return failed(io, ret);
+  return 0;
+}
+
+/* Publish one setpoint on both topics, now or (threaded) through the ring. Returns 0 or
+ * the rcl code of the failed publish (an invalid context while shutting down, for
+ * instance; threaded: of an earlier setpoint, which the thread reports this way). */
+int32_t cdpr_io_publish(cdpr_io_t *io, const rcl_publisher_t *setpoint_pub,
+                        const rcl_publisher_t *effort_pub, const cdpr_setpoint_t *in) {
+  if (!io->threaded) return publish_now(io, setpoint_pub, effort_pub, in);
+  int32_t err = atomic_load(&io->thread_error);
+  if (err != 0) return err; /* io->error holds the thread's rcl message */
+  unsigned long long head = atomic_load_explicit(&io->head, memory_order_relaxed);
+  if (head - atomic_load_explicit(&io->tail, memory_order_acquire) >= CDPR_IO_RING) {
+    atomic_fetch_add(&io->dropped, 1);
+    return 0;
+  }
+  slot_t *s = &io->ring[head % CDPR_IO_RING];
+  const int32_t m = io->m, n = io->n;
+  memcpy(s->forces, in->forces, (size_t)m * sizeof(double));
+  memcpy(s->active, in->active, (size_t)m);
+  memcpy(s->desired, in->desired, (size_t)n * sizeof(double));
+  memcpy(s->achieved, in->achieved, (size_t)n * sizeof(double));
+  snprintf(s->method_name, sizeof s->method_name, "%s", in->method_name);
+  s->head = *in;
+  s->head.forces = s->forces, s->head.active = s->active;
+  s->head.desired = s->desired, s->head.achieved = s->achieved;
+  s->head.method_name = s->method_name;
+  s->setpoint_pub = setpoint_pub, s->effort_pub = effort_pub;
+  atomic_store_explicit(&io->head, head + 1, memory_order_release);
+  sem_post(&io->ready);
+  return 0;
+}
+
+/* Called by the middleware's listener thread for each new message of the watched
+ * subscription. */
+static void on_arrival(const void *user_data, size_t number_of_events) {
+  if (number_of_events > 0) sem_post(&((cdpr_io_t *)user_data)->arrival);
+}
+
+/* Count the arrivals on `sub` (it must be in no executor: rcl keeps one callback per
+ * subscription). Returns 0 or the rcl code. */
+int32_t cdpr_io_watch(cdpr_io_t *io, const rcl_subscription_t *sub) {
+  rcl_ret_t ret = rcl_subscription_set_on_new_message_callback(sub, on_arrival, io);
+  if (ret != RCL_RET_OK) return failed(io, ret);
+  io->watched = sub;
+  return 0;
+}
+
+void cdpr_io_unwatch(cdpr_io_t *io) {
+  if (!io->watched) return;
+  if (rcl_subscription_set_on_new_message_callback(io->watched, NULL, NULL) != RCL_RET_OK)
+    rcl_reset_error();
+  io->watched = NULL;
+}
+
+static int64_t now_ns(void) {
+  struct timespec t;
+  clock_gettime(CLOCK_MONOTONIC, &t);
+  return (int64_t)t.tv_sec * 1000000000 + t.tv_nsec;
+}
+
+static int took_arrival(cdpr_io_t *io) {
+  if (sem_trywait(&io->arrival) != 0) return 0;
+  while (sem_trywait(&io->arrival) == 0) { /* several arrivals: one cycle takes them all */
+  }
+  return 1;
+}
+
+/* Sleep until a message arrives on the watched subscription that was not taken yet, or
+ * until the CLOCK_MONOTONIC time deadline_ns; the last spin_ns before it are busy-waited
+ * (a sleep wakes 40 us late at p50 and 150 us at p99 on this VM, a spin ~0). Returns 1
+ * for an arrival, 0 at the deadline. Blocks without the GIL (ctypes releases it). */
+int32_t cdpr_io_wait_arrival(cdpr_io_t *io, int64_t deadline_ns, int64_t spin_ns) {
+  const int64_t wake = deadline_ns - (spin_ns > 0 ? spin_ns : 0);
+  struct timespec ts = {.tv_sec = wake / 1000000000, .tv_nsec = wake % 1000000000};
+  int ret;
+  while ((ret = sem_clockwait(&io->arrival, CLOCK_MONOTONIC, &ts)) != 0 && errno == EINTR) {
+  }
+  if (ret == 0) {
+    took_arrival(io);
+    return 1;
+  }
+  while (now_ns() < deadline_ns)
+    if (took_arrival(io)) return 1;
+  return 0;
+}
+
+/* The header frame of the published messages (both default to "base"); 0 on failure. */
+int32_t cdpr_io_set_frame_id(cdpr_io_t *io, const char *frame_id) {
+  return rosidl_runtime_c__String__assign(&io->setpoint.header.frame_id, frame_id) &&
+         rosidl_runtime_c__String__assign(&io->state_out.header.frame_id, frame_id);
+}
+
+/* ---- the simulator's side ------------------------------------------------------------ */
+
+/* Take every waiting WinchSetpoint; the newest valid one ends up in `out` (read, update,
+ * write, as the force node's take). Returns 0 or the rcl code of a failed take. */
+int32_t cdpr_io_take_setpoints(cdpr_io_t *io, const rcl_subscription_t *sub,
+                               cdpr_command_t *out) {
+  out->taken = out->rejected = 0;
+  if (io->watched)
+    while (sem_trywait(&io->arrival) == 0) {
+    }
+  for (;;) {
+    rmw_message_info_t info = rmw_get_zero_initialized_message_info();
+    rcl_ret_t ret = rcl_take(sub, &io->command, &info, NULL);
+    if (ret == RCL_RET_SUBSCRIPTION_TAKE_FAILED) return 0;
+    if (ret != RCL_RET_OK) return failed(io, ret);
+    out->taken++;
+    const cdpr_msgs__msg__WinchSetpoint *c = &io->command;
+    const size_t n = c->forces.size;
+    int err = n != (size_t)io->m ? CDPR_IO_COMMAND_SIZE : 0;
+    for (size_t i = 0; !err && i < n; ++i)
+      if (!isfinite(c->forces.data[i])) err = CDPR_IO_COMMAND_NOT_FINITE;
+    if (err) {
+      out->rejected++;
+      out->error = err;
+      out->error_size = (int32_t)n;
+      continue;
+    }
+    out->negative = 0;
+    for (size_t i = 0; i < n; ++i) {
+      out->forces[i] = c->forces.data[i];
+      if (c->forces.data[i] < 0.0) out->negative = 1;
+    }
+    out->method = c->method;
+    out->state_stamp_ns = (int64_t)c->state_stamp.sec * 1000000000 + c->state_stamp.nanosec;
+  }
+}
+
+static void set_xyz(double *dst_x, double *dst_y, double *dst_z, const double *v) {
+  *dst_x = v[0], *dst_y = v[1], *dst_z = v[2];
+}
+
+/* Publish one PlatformState from what the simulator computed. Returns 0 or the rcl code. */
+int32_t cdpr_io_publish_state(cdpr_io_t *io, const rcl_publisher_t *pub,
+                              const cdpr_platform_t *in) {
+  cdpr_msgs__msg__PlatformState *s = &io->state_out;
+  s->header.stamp.sec = (int32_t)(in->stamp_ns / 1000000000);
+  s->header.stamp.nanosec = (uint32_t)(in->stamp_ns % 1000000000);
+  geometry_msgs__msg__Pose *pose = &s->pose;
+  set_xyz(&pose->position.x, &pose->position.y, &pose->position.z, in->r);
+  pose->orientation.x = in->q[0], pose->orientation.y = in->q[1];
+  pose->orientation.z = in->q[2], pose->orientation.w = in->q[3];
+  set_xyz(&s->twist.linear.x, &s->twist.linear.y, &s->twist.linear.z, in->v);
+  set_xyz(&s->twist.angular.x, &s->twist.angular.y, &s->twist.angular.z, in->omega);
+  set_xyz(&s->accel.linear.x, &s->accel.linear.y, &s->accel.linear.z, in->a);
+  set_xyz(&s->accel.angular.x, &s->accel.angular.y, &s->accel.angular.z, in->omega_dot);
+  memcpy(s->rpy.data, in->rpy, 3 * sizeof(double));
+  memcpy(s->rpy_rate.data, in->rpy_rate, 3 * sizeof(double));
+  for (int32_t i = 0; i < io->m; ++i) s->cable_intact.data[i] = in->intact[i] != 0;
+  memcpy(s->applied_forces.data, in->applied, (size_t)io->m * sizeof(double));
+  s->step = in->step;
+  rcl_ret_t ret = rcl_publish(pub, s, NULL);
+  return ret == RCL_RET_OK ? 0 : failed(io, ret);
+}

@@ -1,0 +1,428 @@
+"""ctypes binding of ``csrc/rt_io.c``: the force loop's take and publish on the rcl handles.
+
+rclpy spends most of a take or a publish building and converting Python message objects
+(take PlatformState ~50 us, publish WinchSetpoint + Float64MultiArray ~80 us on this VM,
+against ~8 us and ~50 us from C). The C file takes the state into a C message allocated
+once and decodes it like :func:`cdpr_force_node.node.pose_from_state`; it publishes from
+C messages whose sequences keep their sizes. rclpy still creates every entity (QoS,
+graph, parameters, shutdown); only the per-cycle calls bypass it. ``setup.py`` builds
+``_rt_io*.so`` when the ROS headers are found; without it :func:`load` says why and the
+node stays on rclpy.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import importlib.machinery
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from numpy.typing import NDArray
+
+__all__ = ["MAX_CABLES", "RtIo", "RtIoError", "SimIo", "load"]
+
+MAX_CABLES = 64  # csrc/rt_io.c CDPR_IO_MAX_CABLES
+_MAX_POSE = 6
+
+_i32, _u32, _i64 = ctypes.c_int32, ctypes.c_uint32, ctypes.c_int64
+_d, _vp = ctypes.c_double, ctypes.c_void_p
+
+
+class RtIoError(RuntimeError):
+    """A take or publish failed in rcl (for instance: the context is shut down)."""
+
+
+_PLATFORM_ARRAYS = (
+    ("r", 3), ("q", 4), ("v", 3), ("omega", 3), ("a", 3), ("omega_dot", 3),
+    ("rpy", 3), ("rpy_rate", 3),
+)  # fmt: skip
+
+
+class _State(ctypes.Structure):
+    """csrc/rt_io.c cdpr_state_t (same field order and types)."""
+
+    _fields_ = [
+        ("x", _d * _MAX_POSE),
+        ("xd", _d * _MAX_POSE),
+        ("source_ns", _i64),
+        ("received_ns", _i64),
+        ("stamp_sec", _i32),
+        ("stamp_nanosec", _u32),
+        ("n_intact", _i32),
+        ("intact", ctypes.c_uint8 * MAX_CABLES),
+        ("taken", _i32),
+        ("rejected", _i32),
+        ("error", _i32),
+        ("error_dof", _i32),
+        ("error_cables", _i32),
+    ]
+
+
+class _Setpoint(ctypes.Structure):
+    """csrc/rt_io.c cdpr_setpoint_t (same field order and types)."""
+
+    _fields_ = [
+        ("forces", _vp),
+        ("active", _vp),
+        ("desired", _vp),
+        ("achieved", _vp),
+        ("method_name", ctypes.c_char_p),
+        ("stamp_ns", _i64),
+        ("state_source_ns", _i64),
+        ("residual_norm", _d),
+        ("compute_time", _d),
+        ("cycle", ctypes.c_uint64),
+        ("state_sec", _i32),
+        ("state_nanosec", _u32),
+        ("generation", _u32),
+        ("method", ctypes.c_uint8),
+        ("wrench_met", ctypes.c_uint8),
+    ]
+
+
+class _Command(ctypes.Structure):
+    """csrc/rt_io.c cdpr_command_t (same field order and types)."""
+
+    _fields_ = [
+        ("forces", _d * MAX_CABLES),
+        ("state_stamp_ns", _i64),
+        ("taken", _i32),
+        ("rejected", _i32),
+        ("error", _i32),
+        ("error_size", _i32),
+        ("method", ctypes.c_uint8),
+        ("negative", ctypes.c_uint8),
+    ]
+
+
+class _Platform(ctypes.Structure):
+    """csrc/rt_io.c cdpr_platform_t (same field order and types)."""
+
+    _fields_ = [
+        *((name, _d * size) for name, size in _PLATFORM_ARRAYS),
+        ("intact", _vp),
+        ("applied", _vp),
+        ("stamp_ns", _i64),
+        ("step", ctypes.c_uint64),
+    ]
+
+
+_lib: ctypes.CDLL | None = None
+_why = ""
+
+
+def load() -> tuple[ctypes.CDLL | None, str]:
+    """The compiled real-time I/O, or (None, reason) when it is not built or does not load.
+
+    Import rclpy first: the library links the rcl that rclpy has loaded.
+    """
+    global _lib, _why
+    if _lib is not None or _why:
+        return _lib, _why
+    here = Path(__file__).resolve().parent
+    found = [
+        p for s in importlib.machinery.EXTENSION_SUFFIXES if (p := here / f"_rt_io{s}").is_file()
+    ]
+    if not found:
+        _why = f"{here}/_rt_io*.so is not built (ROS headers missing at build time?)"
+        return None, _why
+    try:
+        lib = ctypes.CDLL(str(found[0]))
+    except OSError as e:
+        _why = f"cannot load {found[0]}: {e}"
+        return None, _why
+    lib.cdpr_io_create.argtypes = [_i32, _i32, _i32, _i32, _i32, _i32]
+    lib.cdpr_io_create.restype = _vp
+    lib.cdpr_io_destroy.argtypes = [_vp]
+    lib.cdpr_io_destroy.restype = None
+    lib.cdpr_io_error.argtypes = [_vp]
+    lib.cdpr_io_error.restype = ctypes.c_char_p
+    lib.cdpr_io_take_states.argtypes = [_vp, _vp, _vp]
+    lib.cdpr_io_take_states.restype = _i32
+    lib.cdpr_io_publish.argtypes = [_vp, _vp, _vp, _vp]
+    lib.cdpr_io_publish.restype = _i32
+    lib.cdpr_io_watch.argtypes = [_vp, _vp]
+    lib.cdpr_io_watch.restype = _i32
+    lib.cdpr_io_unwatch.argtypes = [_vp]
+    lib.cdpr_io_unwatch.restype = None
+    lib.cdpr_io_wait_arrival.argtypes = [_vp, _i64, _i64]
+    lib.cdpr_io_wait_arrival.restype = _i32
+    lib.cdpr_io_set_frame_id.argtypes = [_vp, ctypes.c_char_p]
+    lib.cdpr_io_set_frame_id.restype = _i32
+    lib.cdpr_io_take_setpoints.argtypes = [_vp, _vp, _vp]
+    lib.cdpr_io_take_setpoints.restype = _i32
+    lib.cdpr_io_publish_state.argtypes = [_vp, _vp, _vp]
+    lib.cdpr_io_publish_state.restype = _i32
+    lib.cdpr_io_stop.argtypes = [_vp]
+    lib.cdpr_io_stop.restype = None
+    for name in ("cdpr_io_dropped", "cdpr_io_queued"):
+        getattr(lib, name).argtypes = [_vp]
+        getattr(lib, name).restype = ctypes.c_uint64
+    _lib = lib
+    return _lib, ""
+
+
+# csrc/rt_io.c CDPR_IO_STATE_*: the reasons of node.pose_from_state, word for word.
+_REJECTIONS = {
+    2: "state rpy/rpy_rate are too short",
+    3: "state rpy/rpy_rate have the wrong length",
+    4: "state contains NaN or Inf",
+}
+
+
+class _Io:
+    """One cdpr_io_t: the C messages of a robot, the arrival semaphore of one watched
+    subscription and (optionally) the publisher thread."""
+
+    def __init__(self, robot: Any, watched: Any, threaded: bool, fifo_priority: int) -> None:
+        lib, why = load()
+        if lib is None:
+            raise RuntimeError(why)
+        if robot.m > MAX_CABLES or robot.pose_size > _MAX_POSE or robot.n > _MAX_POSE:
+            raise ValueError(f"real-time I/O takes m <= {MAX_CABLES} and n <= {_MAX_POSE}")
+        self._lib, self._robot = lib, robot
+        self._io = lib.cdpr_io_create(
+            robot.dof, robot.pose_size, robot.m, robot.n, int(threaded), int(fifo_priority)
+        )
+        if not self._io:
+            raise MemoryError("cdpr_io_create failed")
+        self._sub = watched.pointer
+
+    def close(self) -> None:
+        """Publish what is queued, stop the publisher thread and free the messages; call
+        before the rclpy entities are destroyed."""
+        if self._io:
+            self._lib.cdpr_io_destroy(self._io)
+            self._io = None
+
+    def __del__(self) -> None:
+        self.close()
+
+    def set_frame_id(self, frame_id: str) -> None:
+        """header.frame_id of the published messages (default "base")."""
+        if not self._lib.cdpr_io_set_frame_id(self._io, frame_id.encode()):
+            raise MemoryError("cdpr_io_set_frame_id failed")
+
+    def watch(self) -> None:
+        """Count the arrivals on the subscription (its new-message callback, which only a
+        subscription no executor serves may carry), so :meth:`wait` can wake on them."""
+        code = self._lib.cdpr_io_watch(self._io, self._sub)
+        if code:
+            raise self._fail(code, "watch the subscription")
+
+    def wait(self, deadline: float, spin: float = 0.0) -> bool:
+        """Sleep until a message arrives (True) or until ``deadline`` (time.monotonic, s;
+        False), busy-waiting the last ``spin`` seconds. Arrivals since the last take wake
+        at once. Needs :meth:`watch`.
+
+        # called from the 2 kHz tick
+        """
+        return bool(self._lib.cdpr_io_wait_arrival(self._io, int(deadline * 1e9), int(spin * 1e9)))
+
+    def _fail(self, code: int, what: str) -> RtIoError:
+        text = (self._lib.cdpr_io_error(self._io) or b"").decode(errors="replace")
+        return RtIoError(f"{what} failed (rcl {code}): {text}")
+
+
+class RtIo(_Io):
+    """The force node's take of PlatformState and publish of WinchSetpoint + effort array.
+
+    Parameters
+    ----------
+    robot : the RobotModel (dof, pose_size, m, n, name).
+    state_sub : the rclpy handle of a PlatformState subscription (``Subscription.handle``
+        or a bare ``_rclpy.Subscription``).
+    setpoint_pub, effort_pub : rclpy publishers of WinchSetpoint and Float64MultiArray.
+        All three must outlive this object (or its :meth:`close`).
+    threaded : publish through a publisher thread (realtime_tools' RealtimePublisher
+        pattern: the loop only copies the setpoint into a ring of 64 and posts).
+    fifo_priority : SCHED_FIFO priority of that thread (0: normal scheduling).
+    """
+
+    def __init__(
+        self,
+        robot: Any,
+        state_sub: Any,
+        setpoint_pub: Any,
+        effort_pub: Any,
+        threaded: bool = False,
+        fifo_priority: int = 0,
+    ) -> None:
+        super().__init__(robot, state_sub, threaded, fifo_priority)
+        self._pubs = setpoint_pub.handle.pointer, effort_pub.handle.pointer
+        self.state = _State()
+        self._state_ref = ctypes.byref(self.state)
+        ps = robot.pose_size
+        self._x = np.ctypeslib.as_array(self.state.x)[:ps]
+        self._xd = np.ctypeslib.as_array(self.state.xd)[:ps]
+        # Buffers the C setpoint points into: the per-cycle publish copies into them.
+        self.forces = np.zeros(robot.m)
+        self.active = np.zeros(robot.m, dtype=np.uint8)
+        self.desired = np.zeros(robot.n)
+        self.achieved = np.zeros(robot.n)
+        self._sp = _Setpoint(*(a.ctypes.data for a in (self.forces, self.active)))
+        self._sp.desired, self._sp.achieved = self.desired.ctypes.data, self.achieved.ctypes.data
+        self._sp.method_name = b""
+        self._sp_ref = ctypes.byref(self._sp)
+        self._names: dict[str, bytes] = {}
+
+    watch_states = _Io.watch
+    wait_state = _Io.wait
+
+    @property
+    def dropped(self) -> int:
+        """Setpoints the publisher thread's full ring had to drop (0 unless it starved)."""
+        return int(self._lib.cdpr_io_dropped(self._io)) if self._io else 0
+
+    @property
+    def queued(self) -> int:
+        """Setpoints handed over and not yet published."""
+        return int(self._lib.cdpr_io_queued(self._io)) if self._io else 0
+
+    def take_states(self) -> tuple | None:
+        """Take every waiting state. Returns the newest valid one as the force node keeps
+        it, (x, x_dot, (sec, nanosec), rx_monotonic, intact, source_ns), or None.
+        Raises RtIoError when rcl fails; :meth:`rejection` says why states were dropped.
+
+        # called from the 2 kHz tick
+        """
+        code = self._lib.cdpr_io_take_states(self._io, self._sub, self._state_ref)
+        if code:
+            raise self._fail(code, "take PlatformState")
+        st = self.state
+        if st.taken == st.rejected:
+            return None
+        rx = time.monotonic()
+        if st.received_ns > 0:  # wall clock -> this process's monotonic clock
+            rx -= max(0.0, (time.time_ns() - st.received_ns) * 1e-9)
+        intact = tuple(st.intact[: st.n_intact]) if st.n_intact else ()
+        return (
+            self._x.copy(),
+            self._xd.copy(),
+            (st.stamp_sec, st.stamp_nanosec),
+            rx,
+            intact,
+            st.source_ns,
+        )
+
+    def rejection(self) -> str:
+        """Why the last rejected state was rejected (as node.pose_from_state says it)."""
+        st, r = self.state, self._robot
+        if st.error == 1:
+            return (
+                f"state of a dof-{st.error_dof} robot with {st.error_cables} cables; "
+                f"this node runs {r.name} (dof {r.dof}, m {r.m})"
+            )
+        return _REJECTIONS.get(st.error, f"rejected (code {st.error})")
+
+    def publish(
+        self,
+        res: Any,
+        w: NDArray[np.float64],
+        active: NDArray[np.bool_],
+        compute: float,
+        state: tuple | None,
+        cycle: int,
+        generation: int,
+        method_name: str,
+    ) -> None:
+        """Publish one WinchSetpoint and the effort array (the fields node._publish fills).
+
+        # called from the 2 kHz tick
+        """
+        sp = self._sp
+        self.forces[:] = res.forces
+        self.active[:] = active
+        self.desired[:] = w
+        np.subtract(w, res.residual, out=self.achieved)
+        sp.stamp_ns = time.time_ns()
+        if state is not None:
+            sp.state_sec, sp.state_nanosec = state[2]
+            sp.state_source_ns = state[5]
+        name = self._names.get(method_name)
+        if name is None:
+            name = self._names[method_name] = method_name.encode()
+        sp.method_name = name
+        sp.method = int(res.producer)
+        sp.wrench_met = bool(res.wrench_met)
+        sp.residual_norm = float(np.sqrt(res.residual @ res.residual))
+        sp.compute_time = compute
+        sp.cycle = cycle
+        sp.generation = generation
+        code = self._lib.cdpr_io_publish(self._io, *self._pubs, self._sp_ref)
+        if code:
+            raise self._fail(code, "publish setpoint")
+
+
+class SimIo(_Io):
+    """The simulator's take of WinchSetpoint and publish of PlatformState (the stepping
+    thread reads the newest command itself instead of a 2 kHz Python callback).
+
+    Parameters
+    ----------
+    robot : the simulated RobotModel.
+    setpoint_sub : the bare ``_rclpy.Subscription`` of WinchSetpoint (in no executor).
+    state_pub : the rclpy publisher of PlatformState.
+    """
+
+    def __init__(self, robot: Any, setpoint_sub: Any, state_pub: Any) -> None:
+        super().__init__(robot, setpoint_sub, False, 0)
+        self._pub = state_pub.handle.pointer
+        self.command = _Command()
+        self._command_ref = ctypes.byref(self.command)
+        self._forces = np.ctypeslib.as_array(self.command.forces)[: robot.m]
+        self._intact = np.zeros(robot.m, dtype=np.uint8)
+        self._applied = np.zeros(robot.m)
+        self._platform = _Platform()
+        self._platform.intact = self._intact.ctypes.data
+        self._platform.applied = self._applied.ctypes.data
+        self._platform_ref = ctypes.byref(self._platform)
+        self._arrays = {
+            name: np.ctypeslib.as_array(getattr(self._platform, name))
+            for name, _ in _PLATFORM_ARRAYS
+        }
+
+    def take_setpoints(self) -> NDArray[np.float64] | None:
+        """Take every waiting setpoint: the newest valid one's forces [N] (a copy), or
+        None. ``command`` has its method, state stamp and the counts; :meth:`rejection`
+        says why setpoints were dropped.
+
+        # called from the 1 kHz stepping thread
+        """
+        code = self._lib.cdpr_io_take_setpoints(self._io, self._sub, self._command_ref)
+        if code:
+            raise self._fail(code, "take WinchSetpoint")
+        c = self.command
+        return None if c.taken == c.rejected else self._forces.copy()
+
+    def rejection(self) -> str:
+        """Why the last rejected setpoint was rejected (the sim's own wording)."""
+        c = self.command
+        if c.error == 1:
+            return f"{c.error_size} forces for {self._robot.m} cables"
+        return "NaN/Inf force"
+
+    def publish_state(
+        self,
+        stamp_ns: int,
+        step: int,
+        intact: NDArray[np.bool_],
+        applied: NDArray[np.float64],
+        **arrays: Any,
+    ) -> None:
+        """Publish one PlatformState; ``arrays``: r, q, v, omega, a, omega_dot, rpy,
+        rpy_rate (the values of cdpr_sim_node.node.fill_state_msg).
+
+        # called from the 1 kHz stepping thread
+        """
+        for name, value in arrays.items():
+            self._arrays[name][:] = value
+        self._intact[:] = intact
+        self._applied[:] = applied
+        self._platform.stamp_ns = stamp_ns
+        self._platform.step = step
+        code = self._lib.cdpr_io_publish_state(self._io, self._pub, self._platform_ref)
+        if code:
+            raise self._fail(code, "publish PlatformState")

@@ -1,0 +1,254 @@
+"""The force node's compiled real-time I/O (csrc/rt_io.c) against rclpy itself.
+
+Messages go over real DDS (own domain, loopback) between rclpy entities of this process:
+what the C take decodes must equal node.pose_from_state on the same message (or its
+rejection, word for word), and what the C publish sends must arrive in rclpy with every
+field the node's rclpy path fills. The publisher thread must keep order and count.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+
+pytest.importorskip("cdpr_msgs")
+
+import rclpy  # noqa: E402
+from rclpy.executors import SingleThreadedExecutor  # noqa: E402
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy  # noqa: E402
+from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
+from std_msgs.msg import Float64MultiArray  # noqa: E402
+
+from cdpr_force_node import rt_io  # noqa: E402
+from cdpr_force_node.distribution import DistributionResult, Producer  # noqa: E402
+from cdpr_force_node.errors import CdprError  # noqa: E402
+from cdpr_force_node.node import pose_from_state  # noqa: E402
+from cdpr_force_node.robot import load_robot, resolve_robot_file, robot_from_dict  # noqa: E402
+from cdpr_msgs.msg import PlatformState, WinchSetpoint  # noqa: E402
+
+if rt_io.load()[0] is None:
+    pytest.skip(f"real-time I/O not built: {rt_io.load()[1]}", allow_module_level=True)
+
+QOS = QoSProfile(depth=4000, reliability=ReliabilityPolicy.RELIABLE)
+
+
+class Rig:
+    """A node with a PlatformState publisher, a raw (executor-free) state subscription,
+    setpoint/effort publishers for RtIo and rclpy subscriptions that collect them."""
+
+    def __init__(self, domain: int, name: str) -> None:
+        self.ctx = rclpy.Context()
+        rclpy.init(context=self.ctx, domain_id=domain)
+        self.node = rclpy.create_node(f"rt_io_{name}", context=self.ctx)
+        self.ex = SingleThreadedExecutor(context=self.ctx)
+        self.ex.add_node(self.node)
+        n = self.node
+        self.pub_state = n.create_publisher(PlatformState, f"/{name}/state", QOS)
+        with n.handle:
+            self.raw_sub = _rclpy.Subscription(
+                n.handle, PlatformState, f"/{name}/state", QOS.get_c_qos_profile()
+            )
+        self.pub_sp = n.create_publisher(WinchSetpoint, f"/{name}/sp", QOS)
+        self.pub_eff = n.create_publisher(Float64MultiArray, f"/{name}/eff", QOS)
+        self.sp: list[WinchSetpoint] = []
+        self.eff: list[Float64MultiArray] = []
+        n.create_subscription(WinchSetpoint, f"/{name}/sp", self.sp.append, QOS)
+        n.create_subscription(Float64MultiArray, f"/{name}/eff", self.eff.append, QOS)
+        self.io: rt_io.RtIo | None = None
+        pubs = (self.pub_state, self.pub_sp, self.pub_eff)
+        assert self.spin_until(lambda: all(p.get_subscription_count() for p in pubs))
+
+    def make_io(self, robot, **kw) -> rt_io.RtIo:
+        self.io = rt_io.RtIo(robot, self.raw_sub, self.pub_sp, self.pub_eff, **kw)
+        return self.io
+
+    def spin_until(self, cond, timeout: float = 5.0) -> bool:
+        end = time.monotonic() + timeout
+        while not (done := cond()) and time.monotonic() < end:
+            self.ex.spin_once(timeout_sec=0.01)
+        return done
+
+    def close(self) -> None:
+        if self.io is not None:
+            self.io.close()
+        self.raw_sub.destroy_when_not_in_use()
+        self.ex.shutdown()
+        self.node.destroy_node()
+        rclpy.shutdown(context=self.ctx)
+
+
+@pytest.fixture
+def rig(ros_domain, request):
+    r = Rig(ros_domain, request.node.name.split("[")[0][5:])
+    yield r
+    r.close()
+
+
+def _robot(dof: int):
+    if dof == 2:
+        return load_robot(resolve_robot_file("config/robots/paper_r2_frame.yaml"))
+    if dof == 6:
+        return load_robot(resolve_robot_file("config/robots/ipanema1.yaml"))
+    return robot_from_dict(
+        dict(name="planar_body", dof=3, base_anchors=[[0, 0], [2, 0], [2, 2], [0, 2]],
+             platform_anchors=[[-0.1, -0.1], [0.1, -0.1], [0.1, 0.1], [-0.1, 0.1]],
+             f_min=1, f_max=100, mass=1, inertia=0.1)
+    )  # fmt: skip
+
+
+def _state(robot_dof: int, m: int, rng: np.random.Generator, **bad) -> PlatformState:
+    msg = PlatformState(dof=robot_dof)
+    msg.header.stamp.sec, msg.header.stamp.nanosec = int(rng.integers(1, 2**31)), 123456789
+    p, v = msg.pose.position, msg.twist.linear
+    p.x, p.y, p.z = rng.normal(size=3)
+    v.x, v.y, v.z = rng.normal(size=3)
+    msg.rpy = rng.normal(size=3).tolist()
+    msg.rpy_rate = rng.normal(size=3).tolist()
+    msg.cable_intact = (rng.random(m) > 0.3).tolist()
+    for key, value in bad.items():
+        if key in ("x", "y", "z"):
+            setattr(msg.pose.position, key, value)
+        else:
+            setattr(msg, key, value)
+    return msg
+
+
+def _cases(dof: int, m: int) -> list[dict]:
+    return [
+        {},
+        {"cable_intact": []},  # a sim that sends no intact flags
+        {"x": math.nan},
+        {"y": math.inf},
+        {"rpy_rate": [0.0, math.nan, 0.0]},
+        {"dof": 6 if dof != 6 else 2},
+        {"cable_intact": [True] * (m + 1)},
+        {"rpy": [0.0, 0.0]},
+        {"rpy": [0.0, 0.0, 0.0, 0.0]},
+        {"rpy_rate": []},
+    ]
+
+
+@pytest.mark.parametrize("dof", [2, 3, 6])
+def test_take_decodes_like_pose_from_state(rig, dof):
+    robot = _robot(dof)
+    io = rig.make_io(robot)
+    rng = np.random.default_rng(dof)
+    for case in _cases(dof, robot.m) * 3:
+        msg = _state(dof, robot.m, rng, **case)
+        rig.pub_state.publish(msg)
+        got: list = []
+
+        def taken() -> bool:
+            got.append(io.take_states())
+            return io.state.taken > 0
+
+        assert rig.spin_until(taken, 2.0), "the state never arrived"
+        state = got[-1]
+        try:
+            x, xd = pose_from_state(msg, robot)
+        except CdprError as err:
+            assert state is None and io.state.rejected == 1
+            assert io.rejection() == str(err)
+            continue
+        assert state is not None and io.state.rejected == 0
+        np.testing.assert_array_equal(state[0], x)
+        np.testing.assert_array_equal(state[1], xd)
+        assert state[2] == (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        assert state[4] == tuple(int(b) for b in msg.cable_intact)
+        assert state[5] > 0  # the DDS source timestamp
+        assert abs(state[3] - time.monotonic()) < 1.0
+
+
+def test_take_keeps_the_newest_of_several(rig):
+    robot = _robot(2)
+    io = rig.make_io(robot)
+    rng = np.random.default_rng(1)
+    msgs = [_state(2, robot.m, rng) for _ in range(5)]
+    msgs[-2].pose.position.x = math.nan  # a bad one in between is counted, not kept
+    for msg in msgs:
+        rig.pub_state.publish(msg)
+    time.sleep(0.2)
+    state = io.take_states()
+    assert (io.state.taken, io.state.rejected) == (5, 1)
+    np.testing.assert_array_equal(state[0], [msgs[-1].pose.position.x, msgs[-1].pose.position.y])
+    assert io.take_states() is None and io.state.taken == 0
+
+
+def _result(rng, m: int, n: int, producer: Producer) -> DistributionResult:
+    return DistributionResult(
+        rng.uniform(0, 100, m), producer, producer is Producer.PUNCTURE, rng.normal(size=n), "ok"
+    )
+
+
+@pytest.mark.parametrize("threaded", [False, True])
+def test_publish_sends_what_the_rclpy_path_sends(rig, threaded):
+    robot = _robot(6)
+    io = rig.make_io(robot, threaded=threaded)
+    rng = np.random.default_rng(3)
+    sent = []
+    for k, producer in enumerate([Producer.PUNCTURE, Producer.NEAREST_CORNER] * 10):
+        res = _result(rng, robot.m, robot.n, producer)
+        w = rng.normal(size=robot.n)
+        active = rng.random(robot.m) > 0.2
+        state = (None, None, (17 + k, 999), 0.0, (), 1_700_000_000_123_456_789 + k)
+        io.publish(res, w, active, 1.5e-5 * k, state, 1000 + k, 7, producer.name.lower())
+        sent.append((res, w, active, k))
+    assert rig.spin_until(lambda: len(rig.sp) == 20 and len(rig.eff) == 20)
+    for msg, eff, (res, w, active, k) in zip(rig.sp, rig.eff, sent, strict=True):
+        np.testing.assert_array_equal(msg.forces, res.forces)
+        np.testing.assert_array_equal(eff.data, res.forces)
+        assert eff.layout.dim[0].label == "cables" and eff.layout.dim[0].size == robot.m
+        assert list(msg.cable_active) == active.tolist()
+        np.testing.assert_array_equal(msg.desired_wrench, w)
+        np.testing.assert_array_equal(msg.achieved_wrench, w - res.residual)
+        assert msg.residual_norm == pytest.approx(np.linalg.norm(res.residual), rel=1e-15)
+        assert (msg.method, msg.method_name) == (int(res.producer), res.producer.name.lower())
+        assert msg.wrench_met is res.wrench_met
+        assert msg.compute_time == 1.5e-5 * k and msg.cycle == 1000 + k
+        assert msg.param_generation == 7 and msg.header.frame_id == "base"
+        assert (msg.state_stamp.sec, msg.state_stamp.nanosec) == (17 + k, 999)
+        assert msg.state_source_time == 1_700_000_000_123_456_789 + k
+        stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        assert abs(stamp - time.time_ns()) < 5e9
+
+
+def test_publisher_thread_keeps_order_and_counts_what_it_drops(rig):
+    robot = _robot(2)
+    io = rig.make_io(robot, threaded=True)
+    rng = np.random.default_rng(4)
+    res = _result(rng, robot.m, robot.n, Producer.PUNCTURE)
+    w = np.zeros(robot.n)
+    active = np.ones(robot.m, bool)
+    for k in range(400):  # paced like the loop: nothing may be dropped
+        io.publish(res, w, active, 0.0, None, k, 0, "puncture")
+        time.sleep(5e-4)
+    burst = 3000  # far faster than DDS takes them: the ring of 64 overflows
+    for k in range(400, 400 + burst):
+        io.publish(res, w, active, 0.0, None, k, 0, "puncture")
+    sent = 400 + burst - io.dropped
+    assert io.dropped > 0
+    assert rig.spin_until(lambda: len(rig.sp) >= sent and io.queued == 0, 10.0)
+    cycles = [m.cycle for m in rig.sp]
+    assert len(cycles) == sent
+    assert cycles[:400] == list(range(400))  # the paced part, complete
+    assert all(b > a for a, b in zip(cycles, cycles[1:], strict=False))  # in order
+
+
+def test_wait_state_wakes_on_an_arrival_and_sleeps_to_the_deadline(rig):
+    robot = _robot(2)
+    io = rig.make_io(robot)
+    io.watch_states()
+    t0 = time.monotonic()
+    assert io.wait_state(t0 + 0.05) is False
+    assert time.monotonic() - t0 >= 0.05
+    assert io.wait_state(time.monotonic() + 0.02, spin=0.01) is False
+    rig.pub_state.publish(_state(2, robot.m, np.random.default_rng(5)))
+    t0 = time.monotonic()
+    assert io.wait_state(t0 + 2.0) is True
+    assert time.monotonic() - t0 < 1.0
+    assert io.take_states() is not None
+    # taken: no second wake-up for the same arrival
+    assert io.wait_state(time.monotonic() + 0.02) is False
