@@ -275,9 +275,10 @@ class ForceNode(Node):
             sys.setswitchinterval(1e-4)
             prio = int(self.get_parameter("fifo_priority").value)
             if prio > 1:
-                # The executor thread holds the GIL while it takes a state: left at normal
-                # priority, any other process could preempt it and stall the real-time loop
-                # thread waiting for the GIL (priority inversion). One level below the loop.
+                # The executor thread holds the GIL in its callbacks (every state, without
+                # the compiled I/O): left at normal priority, any other process could preempt
+                # it and stall the real-time loop thread waiting for the GIL (priority
+                # inversion). One level below the loop.
                 try:
                     os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio - 1))
                 except (OSError, AttributeError):
@@ -365,9 +366,13 @@ class ForceNode(Node):
         self._run_loop(executor)
 
     def _run_loop(self, executor: Any | None) -> None:
-        """The control loop with absolute deadlines (no drift, no catch-up bursts),
-        phase-locked to the state stream (PhaseLock); ``executor``: see spin_inline
-        (None: loop_mode 'thread', the executor spins in the main thread)."""
+        """The control loop with absolute deadlines (no drift, no catch-up bursts).
+
+        ``executor``: see spin_inline (None: loop_mode 'thread', the executor spins in the
+        main thread). With the compiled I/O in thread mode the loop's only wait is one C
+        call without the GIL; with state_trigger it returns early when a state arrives,
+        whose cycle then runs at once (the grid restarts from it). Otherwise the grid is
+        phase-locked to the state stream (PhaseLock, state_sync)."""
         self._realtime()
         io = self._io
         trigger = executor is None and io is not None and self.get_parameter("state_trigger").value
@@ -376,8 +381,8 @@ class ForceNode(Node):
         lock = PhaseLock(0.0 if trigger else float(self.get_parameter("state_sync").value))
         busy = bool(self.get_parameter("busy_wait").value)
         spin = _BUSY_WAIT if busy else 0.0
-        # With the compiled I/O no state callback can run into the deadline: the executor's
-        # wait is the loop's only sleep.
+        # Inline with the compiled I/O no state callback can run into the deadline: the
+        # executor's wait is the loop's only sleep.
         margin = _CALLBACK_MARGIN if self._io is None else _EARLY_START
         clock = time.monotonic
         deadline = clock()
@@ -394,12 +399,12 @@ class ForceNode(Node):
                 while (left := deadline - clock()) > margin:
                     executor.spin_once(timeout_sec=left - margin)
             left = deadline - clock()
-            if trigger:
-                if left > 0 and io.wait_state(deadline, spin):
+            if executor is None and io is not None:  # one wait in C, without the GIL
+                if left > 0 and io.wait_state(deadline, spin):  # True only when triggered
                     deadline = clock()  # a new state: its cycle now, the grid from here
                 elif left < -period:
                     deadline = clock()
-            elif left > 0 and busy and executor is not None:
+            elif left > 0 and busy:
                 while clock() < deadline:
                     pass  # the wake-up of a sleep is up to ~0.2 ms late on a loaded VM
             elif left > _EARLY_START:
@@ -554,6 +559,10 @@ class ForceNode(Node):
             KeyValue(key="backend", value=self.distributor.backend_note),
             KeyValue(key="rt_io", value=self._io_note),
             KeyValue(key="dropped_setpoints", value=str(self._io.dropped if self._io else 0)),
+            KeyValue(
+                key="max_publish_s",
+                value=f"{self._io.take_max_publish() if self._io else 0.0:.6f}",
+            ),
             KeyValue(key="stale_state", value=str(self._stale).lower()),
             KeyValue(key="broken_cables", value=str(sorted(self._broken))),
         ]

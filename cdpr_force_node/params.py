@@ -101,10 +101,10 @@ def _spec():  # built lazily so the maths package does not import rclpy at impor
           "empty: the package's paper_r2_frame.yaml", unit="path", read_only=True),
         S("control_rate", "double", 2000.0, "force distribution rate", unit="Hz",
           low=1.0, high=10000.0),
-        S("loop_mode", "string", "inline", "'inline': one thread runs the loop with absolute "
-          "deadlines and serves the executor's callbacks in the time left before each "
-          "deadline (no second Python thread contends for the GIL); 'thread': the loop in "
-          "its own thread, the executor in the main thread; 'timer': an rclpy timer on the "
+        S("loop_mode", "string", "thread", "'thread': the loop in its own SCHED_FIFO thread "
+          "with absolute deadlines, the executor (breaks, parameters, diagnostics) in the "
+          "main thread; 'inline': one thread runs the loop and serves the executor's "
+          "callbacks in the time left before each deadline; 'timer': an rclpy timer on the "
           "executor", choices=LOOP_MODES, read_only=True),
         S("fifo_priority", "int", 0, "SCHED_FIFO priority of the control loop thread (inline: "
           "the main thread) "
@@ -115,10 +115,14 @@ def _spec():  # built lazily so the maths package does not import rclpy at impor
           "the first cycle after a new state runs this long after its arrival (cuts the "
           "state-to-setpoint latency; the period stays fixed); 0: free-running", unit="s",
           low=0.0, high=0.01, read_only=True),
-        S("busy_wait", "bool", False, "inline loop: busy-wait the last 150 us before each "
-          "deadline instead of sleeping (a punctual cycle start for ~30 % of a core)",
-          read_only=True),
-        S("executor", "string", "events", "rclpy executor for subscriptions and services",
+        S("busy_wait", "bool", False, "busy-wait the last 150 us before each deadline "
+          "instead of sleeping (inline loop, or thread loop with compiled rt_io): a punctual "
+          "cycle start where sleeps wake late (this VM: 40 us p50, 200 us p99), for ~30 % of "
+          "a core", read_only=True),
+        S("executor", "string", "single", "rclpy executor for subscriptions and services: "
+          "'single' (SingleThreadedExecutor; next to the loop thread it leaves the GIL "
+          "alone), 'events' (rclpy.experimental.EventsExecutor; cheaper per callback, best "
+          "for loop_mode 'inline' without the compiled rt_io)",
           choices=("events", "single"), read_only=True),
         S("method", "string", "auto", "force distribution: auto = feasible method, nearest "
           "corner outside the WFW; auto_qp = feasible method, slack QP outside; or one method "

@@ -157,6 +157,8 @@ def load() -> tuple[ctypes.CDLL | None, str]:
     lib.cdpr_io_publish_state.restype = _i32
     lib.cdpr_io_stop.argtypes = [_vp]
     lib.cdpr_io_stop.restype = None
+    lib.cdpr_io_take_max_publish_ns.argtypes = [_vp]
+    lib.cdpr_io_take_max_publish_ns.restype = _i64
     for name in ("cdpr_io_dropped", "cdpr_io_queued"):
         getattr(lib, name).argtypes = [_vp]
         getattr(lib, name).restype = ctypes.c_uint64
@@ -237,7 +239,7 @@ class RtIo(_Io):
     setpoint_pub, effort_pub : rclpy publishers of WinchSetpoint and Float64MultiArray.
         All three must outlive this object (or its :meth:`close`).
     threaded : publish through a publisher thread (realtime_tools' RealtimePublisher
-        pattern: the loop only copies the setpoint into a ring of 64 and posts).
+        pattern: the loop only copies the setpoint into a ring of 1024 and posts).
     fifo_priority : SCHED_FIFO priority of that thread (0: normal scheduling).
     """
 
@@ -275,6 +277,10 @@ class RtIo(_Io):
     def dropped(self) -> int:
         """Setpoints the publisher thread's full ring had to drop (0 unless it starved)."""
         return int(self._lib.cdpr_io_dropped(self._io)) if self._io else 0
+
+    def take_max_publish(self) -> float:
+        """The publisher thread's longest publish since the last call [s] (then reset)."""
+        return self._lib.cdpr_io_take_max_publish_ns(self._io) * 1e-9 if self._io else 0.0
 
     @property
     def queued(self) -> int:

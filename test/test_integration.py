@@ -83,8 +83,9 @@ def test_bag_is_complete_and_opens_with_the_mcap_reader(rescue_run):
                 msg.step if ch.topic == topics.STATE.name else msg.cycle
             )
     # Every message published after the recorder matched is there: no gaps in the counters.
+    gaps = [(int(c), int(d)) for c, d in zip(cycles, np.diff(cycles), strict=False) if d != 1]
     assert np.all(np.diff(steps) == 1), "platform states lost"
-    assert np.all(np.diff(cycles) == 1), "setpoints lost"
+    assert not gaps, f"setpoints lost after (cycle, gap): {gaps[:10]}"
     stats = summary.statistics.channel_message_counts
     by_topic = {summary.channels[k].topic: v for k, v in stats.items()}
     assert by_topic[topics.STATE.name] == len(steps) == run.counts[topics.STATE.name]

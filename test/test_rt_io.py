@@ -225,7 +225,7 @@ def test_publisher_thread_keeps_order_and_counts_what_it_drops(rig):
     for k in range(400):  # paced like the loop: nothing may be dropped
         io.publish(res, w, active, 0.0, None, k, 0, "puncture")
         time.sleep(5e-4)
-    burst = 3000  # far faster than DDS takes them: the ring of 64 overflows
+    burst = 20000  # far faster than DDS takes them: the ring of 1024 overflows
     for k in range(400, 400 + burst):
         io.publish(res, w, active, 0.0, None, k, 0, "puncture")
     sent = 400 + burst - io.dropped

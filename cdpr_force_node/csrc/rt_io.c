@@ -40,7 +40,9 @@
 
 #define CDPR_IO_MAX_CABLES 64
 #define CDPR_IO_MAX_POSE 6
-#define CDPR_IO_RING 64 /* setpoints in flight to the publisher thread (32 ms at 2 kHz) */
+/* Setpoints in flight to the publisher thread: 0.5 s at 2 kHz. A Fast DDS write here
+ * blocked for 333 ms once while a new participant (the sim) was being matched. */
+#define CDPR_IO_RING 1024
 #define CDPR_IO_NAME 32
 
 /* Codes of cdpr_state_t.error: why the last rejected state was rejected. */
@@ -139,6 +141,7 @@ typedef struct {
   atomic_int thread_error; /* rcl code of a failed publish in the thread (0: none) */
   atomic_ullong head, tail;  /* slots written by the loop / published by the thread */
   atomic_ullong dropped;
+  atomic_llong max_publish_ns; /* longest rcl_publish pair since the last read */
   slot_t ring[CDPR_IO_RING];
   /* state arrivals, posted by the middleware's listener thread (a semaphore: no lock
    * that a preempted listener could hold while the loop waits for it) */
@@ -149,6 +152,12 @@ typedef struct {
 
 static int32_t publish_now(cdpr_io_t *io, const rcl_publisher_t *setpoint_pub,
                            const rcl_publisher_t *effort_pub, const cdpr_setpoint_t *in);
+
+static int64_t now_ns(void) {
+  struct timespec t;
+  clock_gettime(CLOCK_MONOTONIC, &t);
+  return (int64_t)t.tv_sec * 1000000000 + t.tv_nsec;
+}
 
 static void *publisher_main(void *arg) {
   cdpr_io_t *io = arg;
@@ -162,7 +171,10 @@ static void *publisher_main(void *arg) {
       continue;
     }
     slot_t *s = &io->ring[tail % CDPR_IO_RING];
+    const int64_t t0 = now_ns();
     int32_t ret = publish_now(io, s->setpoint_pub, s->effort_pub, &s->head);
+    const int64_t took = now_ns() - t0;
+    if (took > atomic_load(&io->max_publish_ns)) atomic_store(&io->max_publish_ns, took);
     if (ret != 0 && atomic_load(&io->thread_error) == 0) atomic_store(&io->thread_error, ret);
     atomic_store_explicit(&io->tail, tail + 1, memory_order_release);
   }
@@ -245,6 +257,9 @@ void cdpr_io_stop(cdpr_io_t *io) {
 
 /* Setpoints the ring had no room for, and queued but not yet published. */
 uint64_t cdpr_io_dropped(const cdpr_io_t *io) { return atomic_load(&io->dropped); }
+/* The longest publish of the publisher thread since the last call [ns]; resets it. */
+int64_t cdpr_io_take_max_publish_ns(cdpr_io_t *io) { return atomic_exchange(&io->max_publish_ns, 0); }
+
 uint64_t cdpr_io_queued(const cdpr_io_t *io) {
   return atomic_load(&io->head) - atomic_load(&io->tail);
 }
@@ -416,12 +431,6 @@ void cdpr_io_unwatch(cdpr_io_t *io) {
   if (rcl_subscription_set_on_new_message_callback(io->watched, NULL, NULL) != RCL_RET_OK)
     rcl_reset_error();
   io->watched = NULL;
-}
-
-static int64_t now_ns(void) {
-  struct timespec t;
-  clock_gettime(CLOCK_MONOTONIC, &t);
-  return (int64_t)t.tv_sec * 1000000000 + t.tv_nsec;
 }
 
 static int took_arrival(cdpr_io_t *io) {
