@@ -1,7 +1,8 @@
-"""The compiled kernel's own concerns (and csrc/controller.c against geometry/wrench): its rank test against numpy's SVD, its fallback to
+"""The compiled kernel's own concerns: its rank test against numpy's SVD, its fallback to
 the numpy path when it is missing or the robot does not fit, and input checks on its entry
-points. (Its results are checked against the independent references by
-test_nearest_corner, test_puncture and test_distributor, which run on both backends.)"""
+points; and csrc/controller.c (A^T, w) against geometry.py and wrench.py. (The kernel's
+results are checked against the independent references by test_nearest_corner,
+test_puncture and test_distributor, which run on both backends.)"""
 
 from __future__ import annotations
 

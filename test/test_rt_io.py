@@ -8,6 +8,7 @@ field the node's rclpy path fills. The publisher thread must keep order and coun
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 
@@ -16,18 +17,18 @@ import pytest
 
 pytest.importorskip("cdpr_msgs")
 
-import rclpy  # noqa: E402
-from rclpy.executors import SingleThreadedExecutor  # noqa: E402
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy  # noqa: E402
-from rclpy.qos import QoSProfile, ReliabilityPolicy  # noqa: E402
-from std_msgs.msg import Float64MultiArray  # noqa: E402
+import rclpy
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+from rclpy.qos import QoSProfile, ReliabilityPolicy
+from std_msgs.msg import Float64MultiArray
 
-from cdpr_force_node import rt_io  # noqa: E402
-from cdpr_force_node.distribution import DistributionResult, Producer  # noqa: E402
-from cdpr_force_node.errors import CdprError  # noqa: E402
-from cdpr_force_node.node import pose_from_state  # noqa: E402
-from cdpr_force_node.robot import load_robot, resolve_robot_file, robot_from_dict  # noqa: E402
-from cdpr_msgs.msg import PlatformState, WinchSetpoint  # noqa: E402
+from cdpr_force_node import rt_io
+from cdpr_force_node.distribution import DistributionResult, Producer
+from cdpr_force_node.errors import CdprError
+from cdpr_force_node.node import pose_from_state
+from cdpr_force_node.robot import load_robot, resolve_robot_file, robot_from_dict
+from cdpr_msgs.msg import PlatformState, WinchSetpoint
 
 if rt_io.load()[0] is None:
     pytest.skip(f"real-time I/O not built: {rt_io.load()[1]}", allow_module_level=True)
@@ -141,7 +142,7 @@ def test_take_decodes_like_pose_from_state(rig, dof):
         rig.pub_state.publish(msg)
         got: list = []
 
-        def taken() -> bool:
+        def taken(got: list = got) -> bool:
             got.append(io.take_states())
             return io.state.taken > 0
 
@@ -234,7 +235,7 @@ def test_publisher_thread_keeps_order_and_counts_what_it_drops(rig):
     cycles = [m.cycle for m in rig.sp]
     assert len(cycles) == sent
     assert cycles[:400] == list(range(400))  # the paced part, complete
-    assert all(b > a for a, b in zip(cycles, cycles[1:], strict=False))  # in order
+    assert all(b > a for a, b in itertools.pairwise(cycles))  # in order
 
 
 def test_wait_state_wakes_on_an_arrival_and_sleeps_to_the_deadline(rig):
