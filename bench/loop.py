@@ -1,20 +1,16 @@
 """Loop benchmark: the whole system over DDS (sim_node, force_node, recorder as processes).
 
-For each candidate loop of the force node, runs the r = 2 rescue for --seconds of motion
-and prints, from the recorded bag: achieved rate, period p50/p99/max, late cycles
-(> 1.5 periods), compute time per cycle, state-to-setpoint latency p50/p99 across processes
-(the force node's publish time of a setpoint minus the sim's publish time of the state it
-was computed from, both wall clock: the setpoint stamp and the state's DDS source timestamp
-carried in state_source_time; inline loop only), the same latency as the recorder sees it
-(its receive time of the setpoint minus that of the state: adds the recorder's own queueing),
-and messages lost (gaps in the step/cycle counters).
+For each candidate (a set of force-node parameters, CANDIDATES), runs the r = 2 rescue for
+--seconds of motion and prints, from the recorded bag: achieved rate, period p50/p99/max,
+late cycles (> 1.5 periods), compute time per cycle, state-to-setpoint latency p50/p99
+across processes (the force node's publish time of a setpoint minus the sim's publish time
+of the state it was computed from, both wall clock: the setpoint stamp and the state's DDS
+source timestamp carried in state_source_time; not filled by the rclpy thread/timer loops),
+the same latency as the recorder sees it (its receive time of the setpoint minus that of
+the state: adds the recorder's own queueing), and messages lost (gaps in the step/cycle
+counters). Goal on 2 cores: >= 1995 Hz, p99 <= 600 us, late <= 0.2 %, latency p99 <= 400 us.
 
-Candidates: thread+events[+fifo] (dedicated loop thread with absolute deadlines, optionally
-SCHED_FIFO 40; EventsExecutor for subscriptions), timer+events (rclpy timer on the
-EventsExecutor), timer+single (SingleThreadedExecutor). Goal on 2 cores: >= 1995 Hz,
-p99 <= 600 us, late <= 0.2 %, latency p99 <= 400 us.
-
-Run: .venv/bin/python bench/loop.py [--seconds 30] [--candidates thread+events ...]
+Run: .venv/bin/python bench/loop.py [--seconds 30] [--repeat 2] [--candidates inline ...]
 """
 
 from __future__ import annotations
@@ -36,19 +32,17 @@ PARAMS = ROOT / "config/params/paper_r2_rescue.yaml"
 # name -> force-node parameters over config/params/paper_r2_rescue.yaml
 _RT = {"fifo_priority": 40}
 CANDIDATES: dict[str, dict[str, object]] = {
-    # the default: loop thread, compiled I/O, state trigger, publisher thread
-    "thread": {**_RT, "loop_mode": "thread", "executor": "single"},
-    "thread+busy": {**_RT, "loop_mode": "thread", "executor": "single", "busy_wait": True},
-    "thread-trigger": {**_RT, "loop_mode": "thread", "executor": "single",
-                       "state_trigger": False},
-    "thread-trigger+busy": {**_RT, "loop_mode": "thread", "executor": "single",
-                            "state_trigger": False, "busy_wait": True},
-    "thread-pubthread": {**_RT, "loop_mode": "thread", "executor": "single",
-                         "publisher_thread": False},
+    # the default: one thread, compiled I/O, phase lock, publisher thread
+    "inline": {**_RT, "loop_mode": "inline"},
+    "inline+busy": {**_RT, "loop_mode": "inline", "busy_wait": True},
+    # a loop thread woken by each new state (state_trigger)
+    "thread": {**_RT, "loop_mode": "thread"},
+    "thread+busy": {**_RT, "loop_mode": "thread", "busy_wait": True},
+    "thread-trigger": {**_RT, "loop_mode": "thread", "state_trigger": False},
+    "thread-pubthread": {**_RT, "loop_mode": "thread", "publisher_thread": False},
     "thread+events": {**_RT, "loop_mode": "thread", "executor": "events"},
-    "inline": {**_RT, "loop_mode": "inline", "executor": "events"},
     # 0.2.0's default: everything through rclpy message objects
-    "inline-rclpy": {**_RT, "loop_mode": "inline", "executor": "events", "rt_io": "rclpy"},
+    "inline-rclpy": {**_RT, "loop_mode": "inline", "rt_io": "rclpy"},
     "thread-rclpy": {**_RT, "loop_mode": "thread", "executor": "events", "rt_io": "rclpy"},
     "timer-rclpy": {"loop_mode": "timer", "executor": "events", "rt_io": "rclpy"},
 }  # fmt: skip

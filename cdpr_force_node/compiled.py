@@ -153,6 +153,7 @@ class CompiledKernel:
         )  # fmt: skip
         self._ref = ctypes.addressof(self._problem)
         self._fn = lib.cdpr_run
+        self.addresses = (self.AT.ctypes.data, self.w.ctypes.data)  # for CompiledController
 
     def run(self, AT: FloatArray, w: FloatArray, mode: KernelMode) -> int:
         """One distribution: the producer code (Producer values), or NOT_FOUND / BAD_VALUES.
@@ -236,6 +237,10 @@ class CompiledController:
         )  # fmt: skip
         self._ref = ctypes.addressof(self._robot)
         self._fn = lib.cdpr_wrench
+        # Pose buffers with their addresses taken once: an ndarray's .ctypes costs ~0.8 us.
+        self._size = robot.pose_size
+        self._x, self._xd = np.zeros(6), np.zeros(6)
+        self._xa, self._xda = self._x.ctypes.data, self._xd.ctypes.data
 
     def wrench(self, x: FloatArray, x_dot: FloatArray, AT: FloatArray, w: FloatArray) -> int:
         """A^T(x) into AT (n x m, C order) and w into w (n); x, x_dot float64 of the pose
@@ -244,3 +249,13 @@ class CompiledController:
         # called from the 2 kHz tick
         """
         return self._fn(self._ref, x.ctypes.data, x_dot.ctypes.data, AT.ctypes.data, w.ctypes.data)
+
+    def wrench_into(self, x: FloatArray, x_dot: FloatArray, kernel: CompiledKernel) -> int:
+        """:meth:`wrench` into ``kernel.AT`` / ``kernel.w`` (x, x_dot of the pose size).
+
+        # called from the 2 kHz tick
+        """
+        n = self._size
+        self._x[:n] = x
+        self._xd[:n] = x_dot
+        return self._fn(self._ref, self._xa, self._xda, *kernel.addresses)

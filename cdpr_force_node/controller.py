@@ -71,8 +71,7 @@ def _compiled_step(
     gains: FieldGains,
 ) -> tuple[DistributionResult, FloatArray]:
     # called from the 2 kHz tick
-    x = np.ascontiguousarray(x, dtype=float)
-    x_dot = np.ascontiguousarray(x_dot, dtype=float)
+    x, x_dot = np.asarray(x, dtype=float), np.asarray(x_dot, dtype=float)
     goal = np.asarray(x_goal, dtype=float)
     if x.shape != (robot.pose_size,) or x_dot.shape != (robot.pose_size,):
         raise InputError(
@@ -85,7 +84,7 @@ def _compiled_step(
         if len(_controllers) > 16:
             _controllers.clear()
         entry = _controllers[key] = (robot, _compiled.CompiledController(robot, goal, gains))
-    code = entry[1].wrench(x, x_dot, kernel.AT, kernel.w)
+    code = entry[1].wrench_into(x, x_dot, kernel)
     if code == _compiled.WRENCH_BAD_POSE:
         raise InputError(f"pose contains NaN or Inf: {x}")
     if code > 0:

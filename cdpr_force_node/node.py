@@ -384,6 +384,8 @@ class ForceNode(Node):
         # Inline with the compiled I/O no state callback can run into the deadline: the
         # executor's wait is the loop's only sleep.
         margin = _CALLBACK_MARGIN if self._io is None else _EARLY_START
+        if busy:
+            margin = max(margin, _BUSY_WAIT)
         clock = time.monotonic
         deadline = clock()
         while self._running and rclpy.ok(context=self.context):
@@ -582,7 +584,10 @@ def main(args: list[str] | None = None) -> int:
         except (CdprError, ParameterException) as err:  # bad robot file or params file
             rclpy.logging.get_logger("cdpr_force_node").fatal(f"bad configuration: {err}")
             return 2
-        if node.get_parameter("executor").value == "events":
+        kind = node.get_parameter("executor").value
+        if kind == "auto":
+            kind = "events" if node.get_parameter("loop_mode").value == "inline" else "single"
+        if kind == "events":
             from rclpy.experimental import EventsExecutor
 
             executor = EventsExecutor()

@@ -101,11 +101,11 @@ def _spec():  # built lazily so the maths package does not import rclpy at impor
           "empty: the package's paper_r2_frame.yaml", unit="path", read_only=True),
         S("control_rate", "double", 2000.0, "force distribution rate", unit="Hz",
           low=1.0, high=10000.0),
-        S("loop_mode", "string", "thread", "'thread': the loop in its own SCHED_FIFO thread "
-          "with absolute deadlines, the executor (breaks, parameters, diagnostics) in the "
-          "main thread; 'inline': one thread runs the loop and serves the executor's "
-          "callbacks in the time left before each deadline; 'timer': an rclpy timer on the "
-          "executor", choices=LOOP_MODES, read_only=True),
+        S("loop_mode", "string", "inline", "'inline': one thread runs the loop with absolute "
+          "deadlines and serves the executor's callbacks (breaks, parameters, diagnostics) "
+          "in the time left before each deadline; 'thread': the loop in its own thread, the "
+          "executor in the main thread (with rt_io 'compiled': state_trigger); 'timer': an "
+          "rclpy timer on the executor", choices=LOOP_MODES, read_only=True),
         S("fifo_priority", "int", 0, "SCHED_FIFO priority of the control loop thread (inline: "
           "the main thread) "
           "(0: normal scheduling; needs rtprio rights, falls back with a warning)", low=0,
@@ -119,11 +119,11 @@ def _spec():  # built lazily so the maths package does not import rclpy at impor
           "instead of sleeping (inline loop, or thread loop with compiled rt_io): a punctual "
           "cycle start where sleeps wake late (this VM: 40 us p50, 200 us p99), for ~30 % of "
           "a core", read_only=True),
-        S("executor", "string", "single", "rclpy executor for subscriptions and services: "
-          "'single' (SingleThreadedExecutor; next to the loop thread it leaves the GIL "
-          "alone), 'events' (rclpy.experimental.EventsExecutor; cheaper per callback, best "
-          "for loop_mode 'inline' without the compiled rt_io)",
-          choices=("events", "single"), read_only=True),
+        S("executor", "string", "auto", "rclpy executor for subscriptions and services: "
+          "'events' (rclpy.experimental.EventsExecutor: cheaper per callback), 'single' "
+          "(SingleThreadedExecutor: next to a loop thread it leaves the GIL alone, where the "
+          "EventsExecutor's spin held it for ms), 'auto' (events for loop_mode 'inline', "
+          "single otherwise)", choices=("auto", "events", "single"), read_only=True),
         S("method", "string", "auto", "force distribution: auto = feasible method, nearest "
           "corner outside the WFW; auto_qp = feasible method, slack QP outside; or one method "
           "always", choices=METHODS),
@@ -134,11 +134,15 @@ def _spec():  # built lazily so the maths package does not import rclpy at impor
           "built and the robot fits: n <= 6, m <= 20)", choices=BACKENDS),
         S("rt_io", "string", "auto", "how the loop takes the state and publishes the "
           "setpoint: 'compiled' (csrc/rt_io.c on the rcl handles, no Python message objects "
-          "per cycle), 'rclpy' (message objects), 'auto' (compiled when built); the state is "
-          "taken in the cycle in loop_mode 'inline' only", choices=RT_IO, read_only=True),
+          "per cycle; the loop takes every state itself, the executor never sees them), "
+          "'rclpy' (message objects; the state through a subscription callback, taken in "
+          "the cycle in loop_mode 'inline'), 'auto' (compiled when built)", choices=RT_IO,
+          read_only=True),
         S("state_trigger", "bool", True, "rt_io 'compiled' with loop_mode 'thread': a new "
-          "state starts a cycle at once and the period grid restarts from it (no cycle is "
-          "later than its deadline; replaces state_sync there)", read_only=True),
+          "state starts a cycle at once and the period grid restarts from it (the latency of "
+          "the state's arrival wake-up instead of a wait for the next deadline; a cycle is "
+          "never later than its deadline, so the rate is >= control_rate: ~2.2 kHz on a "
+          "1 kHz state; replaces state_sync there)", read_only=True),
         S("publisher_thread", "bool", True, "rt_io 'compiled': the loop hands each setpoint "
           "to a publisher thread (SCHED_FIFO one below fifo_priority), as realtime_tools' "
           "RealtimePublisher does, instead of running the DDS write itself", read_only=True),

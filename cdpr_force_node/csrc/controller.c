@@ -4,7 +4,8 @@
  * the reference; test/test_compiled.py holds this file to them for dof 2, 3 and 6.
  *
  * In the 2 kHz loop these ~25 small numpy calls took 18 us warm and ~70 us after the
- * 500 us sleep between cycles (cold caches); this file takes ~1 us.
+ * 500 us sleep between cycles (cold caches); this file takes ~0.4 us (0.7 us with the
+ * ctypes call), and a whole controller step 4.4 us (docs/results.md, Exp. 4).
  *
  * Conventions as in distribute.c: A^T is n x m, row-major; anchors are m x d, row-major
  * (d = 2 planar, 3 spatial); pose x = [x, y] (dof 2), [x, y, theta] (dof 3),
