@@ -25,6 +25,7 @@ __all__ = [
     "KernelMode",
     "bind",
     "load",
+    "load_extension",
 ]
 
 MAX_N = 6  # csrc/distribute.c MAXN
@@ -77,19 +78,24 @@ def load() -> tuple[ctypes.CDLL | None, str]:
     global _lib, _why
     if _lib is not None or _why:
         return _lib, _why
+    lib, _why = load_extension("_distribute", "run scripts/setup.sh")
+    _lib = bind(lib) if lib is not None else None
+    return _lib, _why
+
+
+def load_extension(stem: str, hint: str) -> tuple[ctypes.CDLL | None, str]:
+    """The ctypes library ``<stem>*.so`` that setup.py builds next to this file, or
+    (None, why) naming the file and ``hint``."""
     here = Path(__file__).resolve().parent
-    paths = [here / f"_distribute{s}" for s in importlib.machinery.EXTENSION_SUFFIXES]
-    found = [p for p in paths if p.is_file()]
+    found = [
+        p for s in importlib.machinery.EXTENSION_SUFFIXES if (p := here / f"{stem}{s}").is_file()
+    ]
     if not found:
-        _why = f"{here}/_distribute*.so is not built (run scripts/setup.sh)"
-        return None, _why
+        return None, f"{here}/{stem}*.so is not built ({hint})"
     try:
-        lib = ctypes.CDLL(str(found[0]))
+        return ctypes.CDLL(str(found[0])), ""
     except OSError as e:
-        _why = f"cannot load {found[0]}: {e}"
-        return None, _why
-    _lib = bind(lib)
-    return _lib, ""
+        return None, f"cannot load {found[0]}: {e}"
 
 
 def bind(lib: ctypes.CDLL) -> ctypes.CDLL:

@@ -23,22 +23,20 @@ from rcl_interfaces.msg import SetParametersResult
 from rclpy._rclpy_pybind11 import RCLError
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
-from rclpy.type_support import check_is_valid_msg_type
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
 from cdpr_tools import topics
 from cdpr_tools.ros_params import check_value, declare_params
 
+from . import rt_io
 from .controller import controller_step, safe_hold
 from .distribution import ForceDistributor, Producer
 from .errors import CdprError
 from .params import FORCE_PARAMS, ForceParams, make_distributor, robot_defaults
 from .robot import RobotModel, load_robot, resolve_robot_file
 from .rt_io import RtIo, RtIoError
-from .rt_io import load as load_rt_io
 
 __all__ = ["ForceNode", "PhaseLock", "check_values", "main", "pose_from_state"]
 
@@ -244,22 +242,17 @@ class ForceNode(Node):
     def _make_rt_io(self, choice: str) -> str:
         """The compiled take/publish (rt_io.py) when chosen and built; returns what runs.
 
-        Its state subscription is an rcl subscription of this node that no executor sees
-        (as ros2_control's realtime loop keeps its I/O away from the executor): the loop
-        takes every state itself, and the executor is left with the rare callbacks."""
-        if choice == "rclpy":
-            return "rclpy"
-        lib, why = load_rt_io()
-        if lib is None:
-            if choice == "compiled":
-                raise CdprError(f"rt_io 'compiled': {why}")
-            return f"rclpy ({why})"
-        check_is_valid_msg_type(PlatformState)
-        with self.handle:
-            self._raw_state_sub = _rclpy.Subscription(
-                self.handle, PlatformState, topics.STATE.name,
-                topics.STATE.qos.get_c_qos_profile(),
-            )  # fmt: skip
+        Its state subscription is in no executor: the loop takes every state itself, and
+        the executor is left with the rare callbacks."""
+        try:
+            use, note = rt_io.choose(choice)
+        except RuntimeError as err:
+            raise CdprError(str(err)) from err
+        if not use:
+            return note
+        self._raw_state_sub = rt_io.executor_free_subscription(
+            self, PlatformState, topics.STATE.name, topics.STATE.qos
+        )
         threaded = bool(self.get_parameter("publisher_thread").value)
         prio = int(self.get_parameter("fifo_priority").value)
         self._io = RtIo(

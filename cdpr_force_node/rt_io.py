@@ -13,15 +13,23 @@ node stays on rclpy.
 from __future__ import annotations
 
 import ctypes
-import importlib.machinery
 import time
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["MAX_CABLES", "RtIo", "RtIoError", "SimIo", "load"]
+from .compiled import load_extension
+
+__all__ = [
+    "MAX_CABLES",
+    "RtIo",
+    "RtIoError",
+    "SimIo",
+    "choose",
+    "executor_free_subscription",
+    "load",
+]
 
 MAX_CABLES = 64  # csrc/rt_io.c CDPR_IO_MAX_CABLES
 _MAX_POSE = 6
@@ -121,17 +129,8 @@ def load() -> tuple[ctypes.CDLL | None, str]:
     global _lib, _why
     if _lib is not None or _why:
         return _lib, _why
-    here = Path(__file__).resolve().parent
-    found = [
-        p for s in importlib.machinery.EXTENSION_SUFFIXES if (p := here / f"_rt_io{s}").is_file()
-    ]
-    if not found:
-        _why = f"{here}/_rt_io*.so is not built (ROS headers missing at build time?)"
-        return None, _why
-    try:
-        lib = ctypes.CDLL(str(found[0]))
-    except OSError as e:
-        _why = f"cannot load {found[0]}: {e}"
+    lib, _why = load_extension("_rt_io", "ROS headers missing at build time?")
+    if lib is None:
         return None, _why
     lib.cdpr_io_create.argtypes = [_i32, _i32, _i32, _i32, _i32, _i32]
     lib.cdpr_io_create.restype = _vp
@@ -164,6 +163,33 @@ def load() -> tuple[ctypes.CDLL | None, str]:
         getattr(lib, name).restype = ctypes.c_uint64
     _lib = lib
     return _lib, ""
+
+
+def choose(choice: str) -> tuple[bool, str]:
+    """An ``rt_io`` parameter value ('auto' | 'compiled' | 'rclpy') against what is built:
+    (use the compiled I/O?, what runs, for the log). Raises RuntimeError for 'compiled'
+    when it is not built."""
+    if choice == "rclpy":
+        return False, "rclpy"
+    lib, why = load()
+    if lib is None:
+        if choice == "compiled":
+            raise RuntimeError(f"rt_io 'compiled': {why}")
+        return False, f"rclpy ({why})"
+    return True, "compiled"
+
+
+def executor_free_subscription(node: Any, msg_type: Any, topic: str, qos: Any) -> Any:
+    """An rcl subscription of ``node`` that no executor sees (rclpy's bare
+    ``_rclpy.Subscription``): its owner takes the messages itself, as ros2_control's
+    real-time loop keeps its I/O away from the executor. Destroy it with
+    ``destroy_when_not_in_use()``."""
+    from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
+    from rclpy.type_support import check_is_valid_msg_type
+
+    check_is_valid_msg_type(msg_type)
+    with node.handle:
+        return _rclpy.Subscription(node.handle, msg_type, topic, qos.get_c_qos_profile())
 
 
 # csrc/rt_io.c CDPR_IO_STATE_*: the reasons of node.pose_from_state, word for word.

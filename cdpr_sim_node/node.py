@@ -43,17 +43,15 @@ from rcl_interfaces.msg import (
 )
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
-from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
-from rclpy.type_support import check_is_valid_msg_type
 from std_msgs.msg import UInt16
 
+from cdpr_force_node import rt_io
 from cdpr_force_node.errors import CdprError, ConfigError
 from cdpr_force_node.robot import RobotModel, load_robot
 from cdpr_force_node.rt_io import SimIo
-from cdpr_force_node.rt_io import load as load_rt_io
 from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
 from cdpr_tools.ros_params import ParamSpec, check_value
 from cdpr_tools.topics import CABLE_BREAK, REQUEST_BREAK, SETPOINT, STATE
@@ -431,18 +429,15 @@ class SimNode(Node):
         """The compiled setpoint take and state publish when chosen and built (the force
         node's rt_io); its setpoint subscription is in no executor: the stepping thread
         takes the newest setpoint itself."""
-        if choice == "rclpy":
-            return "rclpy"
-        lib, why = load_rt_io()
-        if lib is None:
-            if choice == "compiled":
-                raise ConfigError(f"rt_io 'compiled': {why}")
-            return f"rclpy ({why})"
-        check_is_valid_msg_type(WinchSetpoint)
-        with self.handle:
-            self._raw_setpoint_sub = _rclpy.Subscription(
-                self.handle, WinchSetpoint, SETPOINT.name, SETPOINT.qos.get_c_qos_profile()
-            )
+        try:
+            use, note = rt_io.choose(choice)
+        except RuntimeError as err:
+            raise ConfigError(str(err)) from err
+        if not use:
+            return note
+        self._raw_setpoint_sub = rt_io.executor_free_subscription(
+            self, WinchSetpoint, SETPOINT.name, SETPOINT.qos
+        )
         self._io = SimIo(self.robot, self._raw_setpoint_sub, self._pub_state)
         self._io.set_frame_id(self.rt_params.frame_id)
         self._io.watch()
