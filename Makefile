@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh
 PY_SRC := cdpr_force_node cdpr_sim_node cdpr_tools bench test launch
 
-.PHONY: setup demo test lint format bench bench-kernel bench-loop results clean
+.PHONY: setup demo test lint format bench bench-kernel bench-loop bench-wakeup results clean
 
 setup:
 	@bash scripts/setup.sh
@@ -20,13 +20,16 @@ format: setup
 test: lint
 	@$(ENV) && python -m pytest -q $(PYTEST_ARGS)
 
-bench: bench-kernel bench-loop
+bench: bench-kernel bench-wakeup bench-loop
 
 bench-kernel: setup
 	@$(ENV) && python bench/kernel.py
 
 bench-loop: setup
 	@$(ENV) && python bench/loop.py
+
+bench-wakeup: setup
+	@$(ENV) && python bench/wakeup.py
 
 SC = $(ENV) && python -m cdpr_tools.scenario
 FIG = --fig-dir docs/figures
