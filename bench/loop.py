@@ -16,6 +16,7 @@ Run: .venv/bin/python bench/loop.py [--seconds 30] [--repeat 2] [--candidates in
 from __future__ import annotations
 
 import argparse
+import os
 import tempfile
 import time
 from pathlib import Path
@@ -29,22 +30,31 @@ from cdpr_tools.bag import BagReader
 from cdpr_tools.procs import ROOT, NodeProcess, free_domain_id
 
 PARAMS = ROOT / "config/params/paper_r2_rescue.yaml"
+# The YAML's setting: the force loop alone on CPU 1 (busy_wait), every other thread of the
+# three nodes on CPU 0. "free" candidates let every thread use every CPU.
+_PINNED = {"fifo_priority": 40}
+_ALL = list(range(os.cpu_count() or 1))
+_FREE = {"fifo_priority": 40, "busy_wait": False, "loop_cpu_affinity": _ALL, "cpu_affinity": _ALL}
 # name -> force-node parameters over config/params/paper_r2_rescue.yaml
-_RT = {"fifo_priority": 40}
 CANDIDATES: dict[str, dict[str, object]] = {
-    # the default: one thread, compiled I/O, phase lock, publisher thread
-    "inline": {**_RT, "loop_mode": "inline"},
-    "inline+busy": {**_RT, "loop_mode": "inline", "busy_wait": True},
+    # the YAML's: inline loop, compiled I/O, phase lock, pinned, busy_wait
+    "inline/pinned": {**_PINNED, "loop_mode": "inline"},
+    "inline/pinned-busy": {**_PINNED, "loop_mode": "inline", "busy_wait": False},
+    "thread/pinned": {**_PINNED, "loop_mode": "thread"},
+    # the node's defaults: no pinning, no spinning
+    "inline": {**_FREE, "loop_mode": "inline"},
+    "inline+busy": {**_FREE, "loop_mode": "inline", "busy_wait": True},
     # a loop thread woken by each new state (state_trigger)
-    "thread": {**_RT, "loop_mode": "thread"},
-    "thread+busy": {**_RT, "loop_mode": "thread", "busy_wait": True},
-    "thread-trigger": {**_RT, "loop_mode": "thread", "state_trigger": False},
-    "thread-pubthread": {**_RT, "loop_mode": "thread", "publisher_thread": False},
-    "thread+events": {**_RT, "loop_mode": "thread", "executor": "events"},
+    "thread": {**_FREE, "loop_mode": "thread"},
+    "thread+busy": {**_FREE, "loop_mode": "thread", "busy_wait": True},
+    "thread-trigger": {**_FREE, "loop_mode": "thread", "state_trigger": False},
+    "thread-pubthread": {**_FREE, "loop_mode": "thread", "publisher_thread": False},
+    "thread+events": {**_FREE, "loop_mode": "thread", "executor": "events"},
     # 0.2.0's default: everything through rclpy message objects
-    "inline-rclpy": {**_RT, "loop_mode": "inline", "rt_io": "rclpy"},
-    "thread-rclpy": {**_RT, "loop_mode": "thread", "executor": "events", "rt_io": "rclpy"},
-    "timer-rclpy": {"loop_mode": "timer", "executor": "events", "rt_io": "rclpy"},
+    "inline-rclpy": {**_FREE, "loop_mode": "inline", "rt_io": "rclpy"},
+    "thread-rclpy": {**_FREE, "loop_mode": "thread", "executor": "events", "rt_io": "rclpy"},
+    "timer-rclpy": {**_FREE, "loop_mode": "timer", "executor": "events", "rt_io": "rclpy",
+                    "fifo_priority": 0},
 }  # fmt: skip
 
 
@@ -54,16 +64,21 @@ def _ros_value(v: object) -> str:
 
 def run_candidate(name: str, seconds: float, out: Path) -> dict[str, float]:
     domain = free_domain_id()
-    bag = out / f"loop_{name}_{time.time_ns()}.mcap"  # a repeat must not reuse the file
+    bag = out / f"loop_{name.replace('/', '_')}_{time.time_ns()}.mcap"  # repeats: new files
     base = ["--ros-args", "--params-file", str(PARAMS)]
+    params = CANDIDATES[name]
     args = list(base)
-    for key, value in CANDIDATES[name].items():
+    for key, value in params.items():
         args += ["-p", f"{key}:={_ros_value(value)}"]
-    force = NodeProcess("force_node", args, domain, out / name)
+    # free: the sim and the recorder on every CPU too
+    others = ["-p", f"cpu_affinity:={_ALL}"] if params.get("cpu_affinity") == _ALL else []
+    logs = out / name.replace("/", "_")
+    force = NodeProcess("force_node", args, domain, logs)
     time.sleep(1.0)
-    rec = NodeProcess("recorder", ["-o", str(bag), *base], domain, out / name)
+    rec = NodeProcess("recorder", ["-o", str(bag), *base, *others], domain, logs)
     time.sleep(1.5)
-    sim = NodeProcess("sim_node", [*base, "-p", f"max_duration:={seconds}"], domain, out / name)
+    sim_args = [*base, "-p", f"max_duration:={seconds}", *others]
+    sim = NodeProcess("sim_node", sim_args, domain, logs)
     try:
         sim.wait(seconds + 60.0)
     finally:

@@ -28,6 +28,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
 from cdpr_tools import topics
+from cdpr_tools.affinity import pin_process, pin_thread
 from cdpr_tools.ros_params import check_value, declare_params
 
 from . import rt_io
@@ -232,6 +233,8 @@ class ForceNode(Node):
             self._thread = threading.Thread(
                 target=self._run_loop, args=(None,), name="cdpr_force_loop", daemon=True
             )
+        if values["cpu_affinity"] and (why := pin_process(values["cpu_affinity"])):
+            self.get_logger().warn(f"cpu_affinity: {why}")
         self.get_logger().info(
             f"robot {self.robot.name}: n={self.robot.n}, m={self.robot.m}, "
             f"method={values['method']}, {self.rt_params.control_rate:.0f} Hz "
@@ -345,6 +348,9 @@ class ForceNode(Node):
 
     # ---- the real-time path -----------------------------------------------------------
     def _realtime(self) -> None:
+        cpus = self.get_parameter("loop_cpu_affinity").value
+        if cpus and (why := pin_thread(cpus)):
+            self.get_logger().warn(f"loop_cpu_affinity: {why}")
         prio = int(self.get_parameter("fifo_priority").value)
         if prio > 0:
             try:  # pid 0 from this thread: only the loop thread becomes real-time

@@ -94,6 +94,7 @@ def make_distributor(robot: RobotModel, params: ForceParams, removed: set[int]) 
 
 
 def _spec():  # built lazily so the maths package does not import rclpy at import time
+    from cdpr_tools.affinity import check_cpus
     from cdpr_tools.ros_params import ParamSpec as S
 
     return (
@@ -110,6 +111,13 @@ def _spec():  # built lazily so the maths package does not import rclpy at impor
           "the main thread) "
           "(0: normal scheduling; needs rtprio rights, falls back with a warning)", low=0,
           high=99, read_only=True),
+        S("cpu_affinity", "int_array", None, "CPUs of the node's threads other than the "
+          "control loop (middleware, executor, publisher thread); unset: all CPUs",
+          read_only=True, check=check_cpus),
+        S("loop_cpu_affinity", "int_array", None, "CPUs of the control loop thread (inline: "
+          "the main thread, which also serves the executor); unset: all CPUs. A core of its "
+          "own keeps its caches warm: the cycle took 24 instead of 65 us here",
+          read_only=True, check=check_cpus),
         S("state_sync", "double", 1.0e-4, "phase-lock the inline/thread loop to the state "
           "stream: "
           "the first cycle after a new state runs this long after its arrival (cuts the "

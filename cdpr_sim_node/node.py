@@ -53,6 +53,7 @@ from cdpr_force_node.errors import CdprError, ConfigError
 from cdpr_force_node.robot import RobotModel, load_robot
 from cdpr_force_node.rt_io import SimIo
 from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
+from cdpr_tools.affinity import check_cpus, pin_process
 from cdpr_tools.ros_params import ParamSpec, check_value
 from cdpr_tools.topics import CABLE_BREAK, REQUEST_BREAK, SETPOINT, STATE
 
@@ -256,6 +257,15 @@ PARAMS: tuple[ParamSpec, ...] = (
         read_only=True,
     ),
     ParamSpec(
+        "cpu_affinity",
+        "int_array",
+        None,
+        "CPUs of the node's threads (stepping thread, executor, middleware); unset: all CPUs [-]",
+        unit="",
+        read_only=True,
+        check=check_cpus,
+    ),
+    ParamSpec(
         "rt_io",
         "string",
         "auto",
@@ -297,6 +307,7 @@ class Params:
     wait_for_subscribers: int
     lockstep_timeout: float
     fifo_priority: int
+    cpu_affinity: tuple[int, ...] | None
     rt_io: str
     frame_id: str
 
@@ -417,6 +428,8 @@ class SimNode(Node):
         self.create_subscription(
             UInt16, REQUEST_BREAK.name, self._on_request_break, REQUEST_BREAK.qos
         )
+        if p.cpu_affinity and (why := pin_process(p.cpu_affinity)):
+            self.get_logger().warning(f"cpu_affinity: {why}")
         self._thread = threading.Thread(target=self._run, name="cdpr_sim_step", daemon=True)
         start = "holding until the first setpoint" if p.hold_until_first_setpoint else "in f_min"
         self.get_logger().info(
@@ -551,6 +564,10 @@ class SimNode(Node):
         dt = self.rt_params.step_size
         dt_ns = round(dt * 1e9)
         stamp0 = self.get_clock().now().nanoseconds
+        p0 = self.rt_params
+        if 0.0 <= p0.break_time <= 0.5 * dt:  # broken before the motion: the first state says so
+            self._break_fired = True
+            self.latest_state = self._break(self.latest_state, p0.break_cable, "scheduled", stamp0)
         self._publish_state(stamp0)
         rtf = self.rt_params.realtime_factor
         anchor = deadline = time.monotonic_ns()

@@ -46,11 +46,12 @@ from rcl_interfaces.msg import ParameterValue
 from rcl_interfaces.srv import GetParameters, ListParameters
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
-from rclpy.parameter import parameter_value_to_python
+from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.task import Future
 
 from cdpr_tools import topics as topic_table
+from cdpr_tools.affinity import pin_process
 from cdpr_tools.bag import BagError, BagWriter, normalize_type_name
 from cdpr_tools.procs import split_ros_args
 
@@ -81,6 +82,7 @@ class RecorderOptions:
     param_timeout: float = 2.0  # s per node and service call (discovery on a loaded host)
     executor: str = "events"  # "events" (cheap) or "single" (middleware timestamps)
     fifo_priority: int = 0  # >0: whole process (executor and DDS threads) SCHED_FIFO
+    cpu_affinity: tuple[int, ...] = ()  # CPUs of the whole process; (): all
     compression: str = "zstd"
 
 
@@ -195,6 +197,8 @@ class Recorder(Node):
                 self._subscribe_extra(name, type_name)
         if self.opts.duration > 0:
             self._stop_timer = self.create_timer(self.opts.duration, self._on_duration)
+        if self.opts.cpu_affinity and (why := pin_process(self.opts.cpu_affinity)):
+            self.get_logger().warning(f"cpu_affinity: {why}")
         self.get_logger().info(f"recording {len(self._sinks)} topics to {out}")
 
     # -- parameters -----------------------------------------------------------------------
@@ -205,6 +209,8 @@ class Recorder(Node):
             "prefix": opts.prefix,
             "topics": list(opts.topics) or [""],
             "duration": float(opts.duration),
+            # unset (all CPUs) unless given: an empty list would have no parameter type
+            "cpu_affinity": list(opts.cpu_affinity) or Parameter.Type.INTEGER_ARRAY,
         }
         for name, default in declared.items():
             value = self.declare_parameter(name, default).value
@@ -212,6 +218,8 @@ class Recorder(Node):
                 continue
             if name == "topics":
                 value = [v for v in (value or []) if v]
+            if name == "cpu_affinity":
+                value = tuple(value or ())
             setattr(opts, name, value)
         return opts
 
@@ -396,6 +404,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--executor", choices=("single", "events"), default=d.executor)
     p.add_argument("--compression", choices=("zstd", "lz4", "none"), default=d.compression)
     p.add_argument(
+        "--cpu-affinity",
+        type=int,
+        nargs="*",
+        default=list(d.cpu_affinity),
+        metavar="CPU",
+        help="pin the recorder's threads to these CPUs (also the ROS parameter cpu_affinity) [all]",
+    )
+    p.add_argument(
         "--fifo-priority",
         type=int,
         default=d.fifo_priority,
@@ -423,6 +439,7 @@ def parse_args(argv: Sequence[str]) -> tuple[RecorderOptions, set[str]]:
         executor=ns.executor,
         compression=ns.compression,
         fifo_priority=ns.fifo_priority,
+        cpu_affinity=tuple(ns.cpu_affinity),
     )
     return opts, given
 

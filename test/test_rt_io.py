@@ -33,7 +33,8 @@ from cdpr_msgs.msg import PlatformState, WinchSetpoint
 if rt_io.load()[0] is None:
     pytest.skip(f"real-time I/O not built: {rt_io.load()[1]}", allow_module_level=True)
 
-QOS = QoSProfile(depth=4000, reliability=ReliabilityPolicy.RELIABLE)
+# deep enough for everything a test sends before it spins (the burst test: ~2 000)
+QOS = QoSProfile(depth=8000, reliability=ReliabilityPolicy.RELIABLE)
 
 
 class Rig:
@@ -226,12 +227,14 @@ def test_publisher_thread_keeps_order_and_counts_what_it_drops(rig):
     for k in range(400):  # paced like the loop: nothing may be dropped
         io.publish(res, w, active, 0.0, None, k, 0, "puncture")
         time.sleep(5e-4)
-    burst = 20000  # far faster than DDS takes them: the ring of 1024 overflows
+    burst = 5000  # far faster than DDS takes them (~2 us each): the ring of 1024 overflows
     for k in range(400, 400 + burst):
         io.publish(res, w, active, 0.0, None, k, 0, "puncture")
     sent = 400 + burst - io.dropped
     assert io.dropped > 0
-    assert rig.spin_until(lambda: len(rig.sp) >= sent and io.queued == 0, 10.0)
+    assert rig.spin_until(lambda: len(rig.sp) >= sent and io.queued == 0, 10.0), (
+        f"received {len(rig.sp)} of {sent} sent ({io.dropped} dropped, {io.queued} queued)"
+    )
     cycles = [m.cycle for m in rig.sp]
     assert len(cycles) == sent
     assert cycles[:400] == list(range(400))  # the paced part, complete

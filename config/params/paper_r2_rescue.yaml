@@ -15,12 +15,17 @@ cdpr_sim_node:
     wait_for_subscribers: 2          # force node + recorder matched before the motion starts
     fifo_priority: 0                 # 30: real-time stepping thread (no gain measured here)
     lockstep_timeout: 0.02           # s: wait for the controller's answer to each state
+    cpu_affinity: [0]                # CPU 1 is the force loop's (see cdpr_force_node)
 
 cdpr_force_node:
   ros__parameters:
     robot_file: paper_r2_frame
     control_rate: 2000.0             # Hz
     fifo_priority: 40                # real-time loop thread where allowed
+    loop_mode: thread                # the loop thread, woken by each new state (state_trigger)
+    loop_cpu_affinity: [1]           # the loop on a CPU of its own (a cell: an isolated core)
+    cpu_affinity: [0]                # the node's other threads with the sim and the recorder
+    busy_wait: true                  # spin the last 150 us before each deadline on that CPU
     method: auto                     # puncture, nearest corner outside the WFW
     feasible_method: puncture
     p: 20.0
@@ -31,3 +36,7 @@ cdpr_force_node:
     rho0: 0.2                        # m
     Dp: 110.0                        # N s/m
     stale_timeout: 0.05              # s
+
+cdpr_recorder:
+  ros__parameters:
+    cpu_affinity: [0]

@@ -1,0 +1,47 @@
+"""CPU affinity for the nodes' threads: what ``taskset`` does, from inside the process.
+
+A robot cell keeps its real-time loop on a core of its own (isolcpus/taskset); these
+helpers let the params YAML say so: the force node's loop thread on one CPU, every other
+thread of the three nodes on the others. A CPU the machine does not have is reported, not
+fatal (as SCHED_FIFO without rtprio rights).
+"""
+
+from __future__ import annotations
+
+import os
+from collections.abc import Sequence
+from typing import Any
+
+__all__ = ["check_cpus", "pin_process", "pin_thread"]
+
+
+def check_cpus(value: Any) -> str | None:
+    """Why an affinity parameter value is unacceptable (None: unset, or CPU indices >= 0)."""
+    if value is None:
+        return None
+    cpus = list(value)
+    if not cpus:
+        return "a CPU list must name at least one CPU (leave it unset for all CPUs)"
+    if any(not isinstance(c, int) or c < 0 for c in cpus):
+        return f"CPU indices must be integers >= 0, got {cpus}"
+    return None
+
+
+def pin_thread(cpus: Sequence[int]) -> str | None:
+    """Pin the calling thread to ``cpus``; returns why it could not, or None."""
+    try:
+        os.sched_setaffinity(0, set(cpus))
+    except (OSError, ValueError, AttributeError) as err:
+        return f"CPUs {list(cpus)} not usable ({err}); all CPUs"
+    return None
+
+
+def pin_process(cpus: Sequence[int]) -> str | None:
+    """Pin every thread of this process to ``cpus`` (threads created later inherit the
+    affinity of the thread that creates them); returns why it could not, or None."""
+    try:
+        for tid in os.listdir("/proc/self/task"):
+            os.sched_setaffinity(int(tid), set(cpus))
+    except (OSError, ValueError, AttributeError) as err:
+        return f"CPUs {list(cpus)} not usable ({err}); all CPUs"
+    return None
