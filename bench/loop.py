@@ -31,16 +31,24 @@ from cdpr_tools.procs import ROOT, NodeProcess, free_domain_id
 
 PARAMS = ROOT / "config/params/paper_r2_rescue.yaml"
 # The YAML's setting: the force loop alone on CPU 1 (busy_wait), every other thread of the
-# three nodes on CPU 0. "free" candidates let every thread use every CPU.
+# three nodes on CPU 0, the sim's stepping thread and the force node's middleware receive
+# threads SCHED_FIFO. "free" candidates: every thread on every CPU, only the loop FIFO.
 _PINNED = {"fifo_priority": 40}
 _ALL = list(range(os.cpu_count() or 1))
-_FREE = {"fifo_priority": 40, "busy_wait": False, "loop_cpu_affinity": _ALL, "cpu_affinity": _ALL}
+_FREE = {
+    "fifo_priority": 40,
+    "busy_wait": False,
+    "loop_cpu_affinity": _ALL,
+    "cpu_affinity": _ALL,
+    "middleware_fifo_priority": 0,
+}
 # name -> force-node parameters over config/params/paper_r2_rescue.yaml
 CANDIDATES: dict[str, dict[str, object]] = {
     # the YAML's: inline loop, compiled I/O, phase lock, pinned, busy_wait
     "inline/pinned": {**_PINNED, "loop_mode": "inline"},
     "inline/pinned-busy": {**_PINNED, "loop_mode": "inline", "busy_wait": False},
     "thread/pinned": {**_PINNED, "loop_mode": "thread"},
+    "thread/pinned-dds": {**_PINNED, "loop_mode": "thread", "middleware_fifo_priority": 0},
     # the node's defaults: no pinning, no spinning
     "inline": {**_FREE, "loop_mode": "inline"},
     "inline+busy": {**_FREE, "loop_mode": "inline", "busy_wait": True},
@@ -70,8 +78,9 @@ def run_candidate(name: str, seconds: float, out: Path) -> dict[str, float]:
     args = list(base)
     for key, value in params.items():
         args += ["-p", f"{key}:={_ros_value(value)}"]
-    # free: the sim and the recorder on every CPU too
-    others = ["-p", f"cpu_affinity:={_ALL}"] if params.get("cpu_affinity") == _ALL else []
+    # free: the sim and the recorder on every CPU too, the sim at normal priority
+    free = params.get("cpu_affinity") == _ALL
+    others = ["-p", f"cpu_affinity:={_ALL}", "-p", "fifo_priority:=0"] if free else []
     logs = out / name.replace("/", "_")
     force = NodeProcess("force_node", args, domain, logs)
     time.sleep(1.0)

@@ -28,7 +28,7 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
 from cdpr_tools import topics
-from cdpr_tools.affinity import pin_process, pin_thread
+from cdpr_tools.affinity import middleware_threads, pin_process, pin_thread, set_fifo
 from cdpr_tools.ros_params import check_value, declare_params
 
 from . import rt_io
@@ -235,6 +235,9 @@ class ForceNode(Node):
             )
         if values["cpu_affinity"] and (why := pin_process(values["cpu_affinity"])):
             self.get_logger().warn(f"cpu_affinity: {why}")
+        prio = values["middleware_fifo_priority"]
+        if prio > 0 and (why := set_fifo(middleware_threads(), prio)):
+            self.get_logger().warn(f"middleware_fifo_priority: {why}")
         self.get_logger().info(
             f"robot {self.robot.name}: n={self.robot.n}, m={self.robot.m}, "
             f"method={values['method']}, {self.rt_params.control_rate:.0f} Hz "

@@ -111,6 +111,9 @@ def _spec():  # built lazily so the maths package does not import rclpy at impor
           "the main thread) "
           "(0: normal scheduling; needs rtprio rights, falls back with a warning)", low=0,
           high=99, read_only=True),
+        S("middleware_fifo_priority", "int", 0, "SCHED_FIFO priority of the middleware's "
+          "receive threads (Fast DDS dds.shm.* / dds.udp.*), which wake the loop when a "
+          "state arrives (0: normal scheduling)", low=0, high=99, read_only=True),
         S("cpu_affinity", "int_array", None, "CPUs of the node's threads other than the "
           "control loop (middleware, executor, publisher thread); unset: all CPUs",
           read_only=True, check=check_cpus),

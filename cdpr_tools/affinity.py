@@ -12,7 +12,7 @@ import os
 from collections.abc import Sequence
 from typing import Any
 
-__all__ = ["check_cpus", "pin_process", "pin_thread"]
+__all__ = ["check_cpus", "middleware_threads", "pin_process", "pin_thread", "set_fifo"]
 
 
 def check_cpus(value: Any) -> str | None:
@@ -44,4 +44,29 @@ def pin_process(cpus: Sequence[int]) -> str | None:
             os.sched_setaffinity(int(tid), set(cpus))
     except (OSError, ValueError, AttributeError) as err:
         return f"CPUs {list(cpus)} not usable ({err}); all CPUs"
+    return None
+
+
+def middleware_threads(prefixes: Sequence[str] = ("dds.shm.", "dds.udp.")) -> list[int]:
+    """Thread ids of this process's middleware receive threads (Fast DDS names them
+    dds.shm.<port> / dds.udp.<port>; the shared-memory watchdog is left out)."""
+    tids = []
+    for tid in os.listdir("/proc/self/task"):
+        try:
+            with open(f"/proc/self/task/{tid}/comm") as f:
+                name = f.read().strip()
+        except OSError:
+            continue
+        if name.startswith(tuple(prefixes)) and not name.endswith("wdog"):
+            tids.append(int(tid))
+    return tids
+
+
+def set_fifo(tids: Sequence[int], priority: int) -> str | None:
+    """SCHED_FIFO ``priority`` for the threads ``tids``; returns why not, or None."""
+    try:
+        for tid in tids:
+            os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(priority))
+    except (OSError, AttributeError) as err:
+        return f"SCHED_FIFO {priority} not allowed ({err}); normal priority"
     return None
