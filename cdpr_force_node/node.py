@@ -97,8 +97,6 @@ def check_values(values: dict[str, Any], robot: RobotModel, specs: dict) -> str 
 _CALLBACK_MARGIN = 150e-6
 # A cycle this close to its deadline starts at once: a sleep would wake 50-100 us late.
 _EARLY_START = 20e-6
-# busy_wait: the last this long before a deadline is spun, not slept.
-_BUSY_WAIT = 150e-6
 
 
 class PhaseLock:
@@ -382,12 +380,12 @@ class ForceNode(Node):
             io.watch_states()
         lock = PhaseLock(0.0 if trigger else float(self.get_parameter("state_sync").value))
         busy = bool(self.get_parameter("busy_wait").value)
-        spin = _BUSY_WAIT if busy else 0.0
+        spin = float(self.get_parameter("busy_wait_span").value) if busy else 0.0
         # Inline with the compiled I/O no state callback can run into the deadline: the
         # executor's wait is the loop's only sleep.
         margin = _CALLBACK_MARGIN if self._io is None else _EARLY_START
         if busy:
-            margin = max(margin, _BUSY_WAIT)
+            margin = max(margin, spin)
         clock = time.monotonic
         deadline = clock()
         while self._running and rclpy.ok(context=self.context):
@@ -600,9 +598,14 @@ def main(args: list[str] | None = None) -> int:
             node.spin_inline(executor)
             return code
         node.start()
-        # EventsExecutor.spin() of the Jazzy 7.1.5 wheel runs no callbacks here; spin_once does.
-        while rclpy.ok(context=node.context):
-            executor.spin_once(timeout_sec=0.1)
+        if kind == "single":
+            # Wakes for callbacks only: a polling spin_once(0.1) took the GIL from the loop
+            # thread 10 times a second, delaying 1 % of the states by ~500 us.
+            executor.spin()
+        else:
+            # EventsExecutor.spin() of the Jazzy 7.1.5 wheel runs no callbacks; spin_once does.
+            while rclpy.ok(context=node.context):
+                executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

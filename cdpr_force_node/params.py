@@ -126,10 +126,15 @@ def _spec():  # built lazily so the maths package does not import rclpy at impor
           "the first cycle after a new state runs this long after its arrival (cuts the "
           "state-to-setpoint latency; the period stays fixed); 0: free-running", unit="s",
           low=0.0, high=0.01, read_only=True),
-        S("busy_wait", "bool", False, "busy-wait the last 150 us before each deadline "
-          "instead of sleeping (inline loop, or thread loop with compiled rt_io): a punctual "
-          "cycle start where sleeps wake late (this VM: 40 us p50, 200 us p99), for ~30 % of "
-          "a core", read_only=True),
+        S("busy_wait", "bool", False, "busy-wait the last busy_wait_span before each "
+          "deadline instead of sleeping (inline loop, or thread loop with compiled rt_io): a "
+          "punctual cycle start where sleeps wake late (this VM: 40 us p50, 200 us p99)",
+          read_only=True),
+        S("busy_wait_span", "double", 1.5e-4, "how long before each deadline busy_wait "
+          "spins. In the thread loop with state_trigger the spin also sees an arriving state "
+          "at once (a sleeping core wakes 40-400 us late here); keep it below ~90 % of the "
+          "period: SCHED_FIFO threads above 95 % of a core are throttled for 50 ms each "
+          "second (sched_rt_runtime_us)", unit="s", low=0.0, high=0.01, read_only=True),
         S("executor", "string", "auto", "rclpy executor for subscriptions and services: "
           "'events' (rclpy.experimental.EventsExecutor: cheaper per callback), 'single' "
           "(SingleThreadedExecutor: next to a loop thread it leaves the GIL alone, where the "

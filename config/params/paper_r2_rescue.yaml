@@ -25,7 +25,8 @@ cdpr_force_node:
     loop_mode: thread                # the loop thread, woken by each new state (state_trigger)
     loop_cpu_affinity: [1]           # the loop on a CPU of its own (a cell: an isolated core)
     cpu_affinity: [0]                # the node's other threads with the sim and the recorder
-    busy_wait: true                  # spin the last 150 us before each deadline on that CPU
+    busy_wait: true                  # spin before each deadline on that CPU ...
+    busy_wait_span: 0.0004           # s: ... 80 % of each period: an arriving state is seen at once
     middleware_fifo_priority: 35     # Fast DDS receive threads: a state wakes the loop on time
     method: auto                     # puncture, nearest corner outside the WFW
     feasible_method: puncture
