@@ -157,7 +157,7 @@ def _spec():  # built lazily so the maths package does not import rclpy at impor
         S("state_trigger", "bool", True, "rt_io 'compiled' with loop_mode 'thread': a new "
           "state starts a cycle at once and the period grid restarts from it (the latency of "
           "the state's arrival wake-up instead of a wait for the next deadline; a cycle is "
-          "never later than its deadline, so the rate is >= control_rate: ~2.2 kHz on a "
+          "never later than its deadline, so the rate is >= control_rate: 2.2-2.5 kHz on a "
           "1 kHz state; replaces state_sync there)", read_only=True),
         S("publisher_thread", "bool", True, "rt_io 'compiled': the loop hands each setpoint "
           "to a publisher thread (SCHED_FIFO one below fifo_priority), as realtime_tools' "
