@@ -450,8 +450,9 @@ class ForceNode(Node):
 
     def _take_states(self) -> None:
         """Read the state subscription directly at the start of the cycle (read, update,
-        write: the freshest state, whatever the executor's schedule); inline mode only,
-        where the executor runs in this same thread.
+        write: the freshest state, whatever the executor's schedule): always with the
+        compiled I/O (its subscription is in no executor), else in inline mode only, where
+        the executor runs in this same thread.
 
         # called from the 2 kHz tick
         """

@@ -564,10 +564,8 @@ class SimNode(Node):
         dt = self.rt_params.step_size
         dt_ns = round(dt * 1e9)
         stamp0 = self.get_clock().now().nanoseconds
-        p0 = self.rt_params
-        if 0.0 <= p0.break_time <= 0.5 * dt:  # broken before the motion: the first state says so
-            self._break_fired = True
-            self.latest_state = self._break(self.latest_state, p0.break_cable, "scheduled", stamp0)
+        # A break at t = 0 happened before the motion: the first state says so.
+        self.latest_state = self._scheduled_break(self.rt_params, self.latest_state, dt, stamp0)
         self._publish_state(stamp0)
         rtf = self.rt_params.realtime_factor
         anchor = deadline = time.monotonic_ns()
@@ -634,9 +632,7 @@ class SimNode(Node):
         while self._break_requests:
             index, reason = self._break_requests.popleft()
             state = self._break(state, index, reason, stamp_ns)
-        if not self._break_fired and p.break_time >= 0.0 and state.t + 0.5 * dt >= p.break_time:
-            self._break_fired = True
-            state = self._break(state, p.break_cable, "scheduled", stamp_ns)
+        state = self._scheduled_break(p, state, dt, stamp_ns)
         command = self.latest_command
         if command is None:
             if p.hold_until_first_setpoint:
@@ -650,6 +646,13 @@ class SimNode(Node):
             self.get_logger().error(
                 f"step {self.step} not integrated: {err}", throttle_duration_sec=_WARN_PERIOD_S
             )
+
+    def _scheduled_break(self, p: Params, state: SimState, dt: float, stamp_ns: int) -> SimState:
+        """``state`` with the scheduled break applied once its time has come."""
+        if self._break_fired or p.break_time < 0.0 or state.t + 0.5 * dt < p.break_time:
+            return state
+        self._break_fired = True
+        return self._break(state, p.break_cable, "scheduled", stamp_ns)
 
     def _break(self, state: SimState, index: int, reason: str, stamp_ns: int) -> SimState:
         if not 0 <= index < state.intact.size or not state.intact[index]:

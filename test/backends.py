@@ -47,10 +47,13 @@ COMPILED: dict[str, Callable] = {
 }
 
 
-def swap_backend(module: ModuleType, request: pytest.FixtureRequest) -> Iterator[str]:
-    """Module-scoped fixture body: rebind the test module's method names to the compiled
-    versions for the "compiled" parameter (module scope keeps hypothesis' health checks
-    quiet), and restore them afterwards."""
+@pytest.fixture(scope="module", autouse=True, params=["numpy", "compiled"])
+def backend(request: pytest.FixtureRequest) -> Iterator[str]:
+    """Every test of a module that imports this fixture runs on the numpy reference and on
+    the compiled kernel: for "compiled", the module's method names are rebound to the
+    compiled versions (module scope keeps hypothesis' health checks quiet), and restored
+    afterwards."""
+    module: ModuleType = request.module
     saved = {k: getattr(module, k) for k in COMPILED if hasattr(module, k)}
     if request.param == "compiled":
         for k in saved:

@@ -5,11 +5,9 @@ that overflows, 60-digit decimals; no log-domain trick)."""
 
 from __future__ import annotations
 
-import sys
-
 import numpy as np
 import pytest
-from backends import swap_backend
+from backends import backend  # noqa: F401  (the two-backend fixture)
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from references import (
@@ -23,13 +21,6 @@ from strategies import cablar, ipanema, make_problem, problems, seeds, unit_squa
 
 from cdpr_force_node.distribution import nearest_corner
 from cdpr_force_node.errors import InputError
-
-
-@pytest.fixture(scope="module", autouse=True, params=["numpy", "compiled"])
-def backend(request):
-    """Every test runs on the numpy reference and on the compiled kernel."""
-    yield from swap_backend(sys.modules[__name__], request)
-
 
 p_small = st.sampled_from([1.0, 2.0, 2.5, 8.0, 20.0, 50.0, 100.0])
 p_any = st.floats(0.0, 4.0).map(lambda e: float(10.0**e))  # log-uniform in [1, 1e4]

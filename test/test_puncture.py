@@ -8,11 +8,9 @@ the minimum-norm feasible distribution; how often it misses an LP-feasible wrenc
 
 from __future__ import annotations
 
-import sys
-
 import numpy as np
 import pytest
-from backends import swap_backend
+from backends import backend  # noqa: F401  (the two-backend fixture)
 from hypothesis import assume, given, settings
 from references import (
     NotConverged,
@@ -24,13 +22,6 @@ from references import (
 from strategies import cablar, ipanema, make_problem, problems, unit_square
 
 from cdpr_force_node.distribution import improved_closed_form, puncture
-
-
-@pytest.fixture(scope="module", autouse=True, params=["numpy", "compiled"])
-def backend(request):
-    """Every test runs on the numpy reference and on the compiled kernel."""
-    yield from swap_backend(sys.modules[__name__], request)
-
 
 BOUNDARY = 1e-7  # |LP margin| below BOUNDARY * max f_max: too close to call, skipped
 
