@@ -7,7 +7,8 @@ across processes (the force node's publish time of a setpoint minus the sim's pu
 of the state it was computed from, both wall clock: the setpoint stamp and the state's DDS
 source timestamp carried in state_source_time; not filled by the rclpy thread/timer loops),
 the same latency as the recorder sees it (its receive time of the setpoint minus that of
-the state: adds the recorder's own queueing), and messages lost (gaps in the step/cycle
+the state: adds the recorder's own queueing, and is negative when the recorder got the
+setpoint first; "reversed" is how often), and messages lost (gaps in the step/cycle
 counters). Goal on 2 cores: >= 1995 Hz, p99 <= 600 us, late <= 0.2 %, latency p99 <= 400 us.
 
 Run: .venv/bin/python bench/loop.py [--seconds 30] [--repeat 2] [--candidates inline ...]
@@ -97,45 +98,42 @@ def run_candidate(name: str, seconds: float, out: Path) -> dict[str, float]:
 
 
 def analyse(bag: Path) -> dict[str, float]:
+    """The figures of one run from its bag (see the module docstring).
+
+    Each state is paired with the first setpoint computed from it (the lowest cycle whose
+    state_stamp names it; a 2 kHz loop on a 1 kHz state uses each state twice and the
+    second use adds half a state period by design), whatever order the recorder logged
+    them in: the recorder may receive a setpoint before the state it answers."""
     reader = BagReader(bag)
-    state_rx: dict[int, int] = {}
-    stamps, cycles, compute, lat, steps, state_of, all_cycles = [], [], [], [], [], [], []
-    e2e = []
+    state_rx: dict[int, int] = {}  # state stamp -> the recorder's receive time
+    steps: list[int] = []
+    # state stamp -> (cycle, setpoint stamp, compute time, recorder receive, source time)
+    first: dict[int, tuple[int, int, float, int, int]] = {}
+    stamps, all_cycles = [], []
     for m in reader.messages([topics.STATE.name, topics.SETPOINT.name]):
         if m.topic == topics.STATE.name:
             s = deserialize_message(m.data, PlatformState)
             state_rx[s.header.stamp.sec * 10**9 + s.header.stamp.nanosec] = m.log_time_ns
             steps.append(s.step)
-        else:
-            sp = deserialize_message(m.data, WinchSetpoint)
-            all_cycles.append(sp.cycle)
-            st = sp.state_stamp.sec * 10**9 + sp.state_stamp.nanosec
-            if st not in state_rx:
-                continue  # computed before the first recorded state
-            stamps.append(sp.header.stamp.sec * 10**9 + sp.header.stamp.nanosec)
-            cycles.append(sp.cycle)
-            compute.append(sp.compute_time)
-            lat.append(m.log_time_ns - state_rx[st])
-            state_of.append(st)
-            e2e.append(stamps[-1] - sp.state_source_time if sp.state_source_time else -1)
+            continue
+        sp = deserialize_message(m.data, WinchSetpoint)
+        all_cycles.append(sp.cycle)
+        st = sp.state_stamp.sec * 10**9 + sp.state_stamp.nanosec
+        if st == 0:
+            continue  # computed before any state (safe hold)
+        stamp = sp.header.stamp.sec * 10**9 + sp.header.stamp.nanosec
+        stamps.append(stamp)
+        if st not in first or sp.cycle < first[st][0]:
+            first[st] = (sp.cycle, stamp, sp.compute_time, m.log_time_ns, sp.state_source_time)
     reader.close()
-    if len(stamps) < 2:
+    pairs = [(st, *v) for st, v in first.items() if st in state_rx]
+    if len(stamps) < 2 or not pairs:
         raise RuntimeError(f"{bag}: no setpoints computed from recorded states (node logs)")
-    stamps_a = np.array(stamps, dtype=np.int64)
+    stamps_a = np.sort(np.array(stamps, dtype=np.int64))
     period = np.diff(stamps_a) * 1e-3  # us
-    # A 2 kHz controller on a 1 kHz state uses each state twice; the first use measures the
-    # transport + compute latency, the second adds half a state period by design.
-    lat_first, compute_first, e2e_first = [], [], []
-    seen: set[int] = set()
-    for st, latency, c, e in zip(state_of, lat, compute, e2e, strict=True):
-        if st not in seen:  # the cycle that computed this state's forces (the next reuses them)
-            seen.add(st)
-            lat_first.append(latency)
-            compute_first.append(c)
-            if e >= 0:
-                e2e_first.append(e)
-    lat_a = np.array(lat_first) * 1e-3
-    e2e_a = np.array(e2e_first or [np.nan]) * 1e-3
+    compute = np.array([p[3] for p in pairs])
+    at_rec = np.array([p[4] - state_rx[p[0]] for p in pairs]) * 1e-3
+    e2e = np.array([p[2] - p[5] for p in pairs if p[5]] or [np.nan]) * 1e-3
     span = (stamps_a[-1] - stamps_a[0]) * 1e-9
     return {
         "rate_hz": (len(stamps_a) - 1) / span,
@@ -143,14 +141,15 @@ def analyse(bag: Path) -> dict[str, float]:
         "p99_us": float(np.percentile(period, 99)),
         "max_us": float(period.max()),
         "late_pct": float(100.0 * np.mean(period > 750.0)),
-        "compute_us": float(np.median(compute_first) * 1e6),
-        "lat_p50_us": float(np.percentile(lat_a, 50)),
-        "lat_p99_us": float(np.percentile(lat_a, 99)),
-        "e2e_p50_us": float(np.percentile(e2e_a, 50)),
-        "e2e_p99_us": float(np.percentile(e2e_a, 99)),
+        "compute_us": float(np.median(compute) * 1e6),
+        "lat_p50_us": float(np.percentile(at_rec, 50)),
+        "lat_p99_us": float(np.percentile(at_rec, 99)),
+        "rec_reversed_pct": float(100.0 * np.mean(at_rec < 0)),
+        "e2e_p50_us": float(np.percentile(e2e, 50)),
+        "e2e_p99_us": float(np.percentile(e2e, 99)),
         "lost_setpoints": int(np.sum(np.diff(all_cycles) - 1)),
         "lost_states": int(np.sum(np.diff(steps) - 1)),
-        "setpoints": len(cycles),
+        "setpoints": len(stamps),
     }
 
 
@@ -166,7 +165,7 @@ def main() -> None:
     )
     print(
         "| loop | rate Hz | period p50/p99/max us | late % | compute us | latency p50/p99 us "
-        "| at the recorder p50/p99 us | lost setpoints/states |"
+        "| at the recorder p50/p99 us (reversed %) | lost setpoints/states |"
     )
     print("|---|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
@@ -176,7 +175,8 @@ def main() -> None:
                 f"| {name} | {r['rate_hz']:.1f} | {r['p50_us']:.0f} / {r['p99_us']:.0f} / "
                 f"{r['max_us']:.0f} | {r['late_pct']:.2f} | {r['compute_us']:.1f} | "
                 f"{r['e2e_p50_us']:.0f} / {r['e2e_p99_us']:.0f} | "
-                f"{r['lat_p50_us']:.0f} / {r['lat_p99_us']:.0f} | {r['lost_setpoints']} / "
+                f"{r['lat_p50_us']:.0f} / {r['lat_p99_us']:.0f} ({r['rec_reversed_pct']:.1f}) | "
+                f"{r['lost_setpoints']} / "
                 f"{r['lost_states']} |",
                 flush=True,
             )
