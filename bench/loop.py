@@ -8,10 +8,13 @@ of the state it was computed from, both wall clock: the setpoint stamp and the s
 source timestamp carried in state_source_time; not filled by the rclpy thread/timer loops),
 the same latency as the recorder sees it (its receive time of the setpoint minus that of
 the state: adds the recorder's own queueing, and is negative when the recorder got the
-setpoint first; "reversed" is how often), and messages lost (gaps in the step/cycle
-counters). Goal on 2 cores: >= 1995 Hz, p99 <= 600 us, late <= 0.2 %, latency p99 <= 400 us.
+setpoint first; "reversed" is how often), messages lost (gaps in the step/cycle
+counters) and, from the force node's /diagnostics, the worst 1 s window's wake-up past a
+deadline (the OS did not run the loop; the C wait only), GIL wait after it and DDS write.
+Goal on 2 cores: >= 1995 Hz, p99 <= 600 us, late <= 0.2 %, latency p99 <= 400 us.
 
 Run: .venv/bin/python bench/loop.py [--seconds 30] [--repeat 2] [--candidates inline ...]
+     [--keep DIR]  (the bags and node logs stay in DIR)
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import time
 from pathlib import Path
 
 import numpy as np
+from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.serialization import deserialize_message
 
 from cdpr_msgs.msg import PlatformState, WinchSetpoint
@@ -82,7 +86,7 @@ def run_candidate(name: str, seconds: float, out: Path) -> dict[str, float]:
     # free: the sim and the recorder on every CPU too, the sim at normal priority
     free = params.get("cpu_affinity") == _ALL
     others = ["-p", f"cpu_affinity:={_ALL}", "-p", "fifo_priority:=0"] if free else []
-    logs = out / name.replace("/", "_")
+    logs = out / bag.stem  # one directory per run: repeats keep their logs
     force = NodeProcess("force_node", args, domain, logs)
     time.sleep(1.0)
     rec = NodeProcess("recorder", ["-o", str(bag), *base, *others], domain, logs)
@@ -110,7 +114,14 @@ def analyse(bag: Path) -> dict[str, float]:
     # state stamp -> (cycle, setpoint stamp, compute time, recorder receive, source time)
     first: dict[int, tuple[int, int, float, int, int]] = {}
     stamps, all_cycles = [], []
-    for m in reader.messages([topics.STATE.name, topics.SETPOINT.name]):
+    worst = {"max_wake_late_s": np.nan, "max_gil_wait_s": np.nan, "max_publish_s": np.nan}
+    for m in reader.messages([topics.STATE.name, topics.SETPOINT.name, topics.DIAGNOSTICS.name]):
+        if m.topic == topics.DIAGNOSTICS.name:
+            for status in deserialize_message(m.data, DiagnosticArray).status:
+                for kv in status.values:
+                    if kv.key in worst:
+                        worst[kv.key] = np.fmax(worst[kv.key], float(kv.value))
+            continue
         if m.topic == topics.STATE.name:
             s = deserialize_message(m.data, PlatformState)
             state_rx[s.header.stamp.sec * 10**9 + s.header.stamp.nanosec] = m.log_time_ns
@@ -150,6 +161,11 @@ def analyse(bag: Path) -> dict[str, float]:
         "lost_setpoints": int(np.sum(np.diff(all_cycles) - 1)),
         "lost_states": int(np.sum(np.diff(steps) - 1)),
         "setpoints": len(stamps),
+        # the force node's /diagnostics, worst 1 s window [ms]: its C wait past the deadline
+        # (the OS did not run the loop), its GIL wait after it, the longest DDS write pair
+        "wake_late_ms": float(worst["max_wake_late_s"] * 1e3),
+        "gil_wait_ms": float(worst["max_gil_wait_s"] * 1e3),
+        "publish_ms": float(worst["max_publish_s"] * 1e3),
     }
 
 
@@ -158,6 +174,7 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=30.0, help="motion time per candidate [s]")
     ap.add_argument("--candidates", nargs="*", default=list(CANDIDATES), choices=list(CANDIDATES))
     ap.add_argument("--repeat", type=int, default=1, help="runs per candidate (the spread)")
+    ap.add_argument("--keep", type=Path, help="keep the bags and node logs in this directory")
     args = ap.parse_args()
     print(
         f"{args.seconds:g} s per candidate; periods from setpoint stamps; latency: sim publish "
@@ -165,19 +182,21 @@ def main() -> None:
     )
     print(
         "| loop | rate Hz | period p50/p99/max us | late % | compute us | latency p50/p99 us "
-        "| at the recorder p50/p99 us (reversed %) | lost setpoints/states |"
+        "| at the recorder p50/p99 us (reversed %) | lost setpoints/states "
+        "| worst wake-up late / GIL wait / write ms |"
     )
-    print("|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
+        out = args.keep or Path(tmp)
         for name in [c for c in args.candidates for _ in range(args.repeat)]:
-            r = run_candidate(name, args.seconds, Path(tmp))
+            r = run_candidate(name, args.seconds, out)
             print(
                 f"| {name} | {r['rate_hz']:.1f} | {r['p50_us']:.0f} / {r['p99_us']:.0f} / "
                 f"{r['max_us']:.0f} | {r['late_pct']:.2f} | {r['compute_us']:.1f} | "
                 f"{r['e2e_p50_us']:.0f} / {r['e2e_p99_us']:.0f} | "
                 f"{r['lat_p50_us']:.0f} / {r['lat_p99_us']:.0f} ({r['rec_reversed_pct']:.1f}) | "
-                f"{r['lost_setpoints']} / "
-                f"{r['lost_states']} |",
+                f"{r['lost_setpoints']} / {r['lost_states']} | "
+                f"{r['wake_late_ms']:.2f} / {r['gil_wait_ms']:.2f} / {r['publish_ms']:.2f} |",
                 flush=True,
             )
 

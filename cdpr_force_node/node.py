@@ -154,6 +154,12 @@ class _Stats:
         self.window_cycles = 0
         self.max_period = 0.0
         self.compute_sum = 0.0
+        # The C wait only (compiled I/O, thread loop): how far past its deadline the wait
+        # returned (the OS did not run the loop: a preempted vCPU, an interrupt) and how
+        # long the loop then waited for the GIL (another thread of this process).
+        self.c_wait = False
+        self.max_wake_late = 0.0
+        self.max_gil_wait = 0.0
 
 
 class ForceNode(Node):
@@ -402,8 +408,11 @@ class ForceNode(Node):
                     executor.spin_once(timeout_sec=left - margin)
             left = deadline - clock()
             if executor is None and io is not None:  # one wait in C, without the GIL
-                if left > 0 and io.wait_state(deadline, spin):  # True only when triggered
-                    deadline = clock()  # a new state: its cycle now, the grid from here
+                if left > 0:
+                    arrived = io.wait_state(deadline, spin)  # True only when triggered
+                    self._note_wake(io.woke(), deadline)
+                    if arrived:
+                        deadline = clock()  # a new state: its cycle now, the grid from here
                 elif left < -period:
                     deadline = clock()
             elif left > 0 and busy:
@@ -413,6 +422,13 @@ class ForceNode(Node):
                 time.sleep(left)
             elif left < -period:  # far behind: resynchronise instead of bursting
                 deadline = clock()
+
+    def _note_wake(self, woke: float, deadline: float) -> None:
+        # called from the 2 kHz tick
+        st = self._stats
+        st.c_wait = True
+        st.max_wake_late = max(st.max_wake_late, woke - deadline)
+        st.max_gil_wait = max(st.max_gil_wait, time.monotonic() - woke)
 
     @property
     def rt_params(self) -> ForceParams:
@@ -569,10 +585,16 @@ class ForceNode(Node):
             KeyValue(key="stale_state", value=str(self._stale).lower()),
             KeyValue(key="broken_cables", value=str(sorted(self._broken))),
         ]
+        if st.c_wait:
+            status.values += [
+                KeyValue(key="max_wake_late_s", value=f"{st.max_wake_late:.6f}"),
+                KeyValue(key="max_gil_wait_s", value=f"{st.max_gil_wait:.6f}"),
+            ]
         arr = DiagnosticArray(status=[status])
         arr.header.stamp = self.get_clock().now().to_msg()
         self.pub_diag.publish(arr)
         st.window_start, st.window_cycles, st.compute_sum, st.max_period = now, 0, 0.0, 0.0
+        st.max_wake_late = st.max_gil_wait = 0.0
 
 
 def main(args: list[str] | None = None) -> int:

@@ -148,6 +148,8 @@ def load() -> tuple[ctypes.CDLL | None, str]:
     lib.cdpr_io_unwatch.restype = None
     lib.cdpr_io_wait_arrival.argtypes = [_vp, _i64, _i64]
     lib.cdpr_io_wait_arrival.restype = _i32
+    lib.cdpr_io_woke_ns.argtypes = [_vp]
+    lib.cdpr_io_woke_ns.restype = _i64
     lib.cdpr_io_set_frame_id.argtypes = [_vp, ctypes.c_char_p]
     lib.cdpr_io_set_frame_id.restype = _i32
     lib.cdpr_io_take_setpoints.argtypes = [_vp, _vp, _vp]
@@ -248,6 +250,14 @@ class _Io:
         # called from the 2 kHz tick
         """
         return bool(self._lib.cdpr_io_wait_arrival(self._io, int(deadline * 1e9), int(spin * 1e9)))
+
+    def woke(self) -> float:
+        """When the last :meth:`wait` returned in C, before its caller got the GIL back
+        (time.monotonic, s): the caller's time after the return minus this is its GIL wait.
+
+        # called from the 2 kHz tick
+        """
+        return self._lib.cdpr_io_woke_ns(self._io) * 1e-9
 
     def _fail(self, code: int, what: str) -> RtIoError:
         text = (self._lib.cdpr_io_error(self._io) or b"").decode(errors="replace")

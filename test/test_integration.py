@@ -206,6 +206,12 @@ def test_stale_state_holds_minimum_tensions_and_reports_it(ros_domain, tmp_path)
         assert all(np.all(np.asarray(m.forces) == 5.0) for m in held)
         assert got[-1].method == WinchSetpoint.METHOD_SAFE_HOLD
         assert any("stale" in d.status[0].message for d in diags)
+        # the rescue YAML's loop waits in C: each report says how late it woke and how
+        # long it then waited for the GIL (no state: every wait runs to its deadline)
+        values = {kv.key: float(kv.value) for kv in diags[-1].status[0].values
+                  if kv.key in ("max_wake_late_s", "max_gil_wait_s")}  # fmt: skip
+        assert set(values) == {"max_wake_late_s", "max_gil_wait_s"}, diags[-1]
+        assert all(0.0 <= v < 1.0 for v in values.values()), values
         assert force.running()
     finally:
         node.destroy_node()

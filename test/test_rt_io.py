@@ -248,11 +248,15 @@ def test_wait_state_wakes_on_an_arrival_and_sleeps_to_the_deadline(rig):
     t0 = time.monotonic()
     assert io.wait_state(t0 + 0.05) is False
     assert time.monotonic() - t0 >= 0.05
-    assert io.wait_state(time.monotonic() + 0.02, spin=0.01) is False
+    # woke(): the C return, between the deadline and the caller's clock after the call
+    assert t0 + 0.05 <= io.woke() <= time.monotonic()
+    deadline = time.monotonic() + 0.02
+    assert io.wait_state(deadline, spin=0.01) is False
+    assert deadline <= io.woke() <= time.monotonic()
     rig.pub_state.publish(_state(2, robot.m, np.random.default_rng(5)))
     t0 = time.monotonic()
     assert io.wait_state(t0 + 2.0) is True
-    assert time.monotonic() - t0 < 1.0
+    assert t0 <= io.woke() <= time.monotonic() < t0 + 1.0
     assert io.take_states() is not None
     # taken: no second wake-up for the same arrival
     assert io.wait_state(time.monotonic() + 0.02) is False

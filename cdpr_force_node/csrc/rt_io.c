@@ -148,6 +148,7 @@ typedef struct {
   sem_t arrival;
   int arrival_ready;
   const rcl_subscription_t *watched;
+  int64_t woke_ns; /* CLOCK_MONOTONIC when the last wait returned (before the GIL) */
 } cdpr_io_t;
 
 static int32_t publish_now(cdpr_io_t *io, const rcl_publisher_t *setpoint_pub,
@@ -450,14 +451,18 @@ int32_t cdpr_io_wait_arrival(cdpr_io_t *io, int64_t deadline_ns, int64_t spin_ns
   int ret;
   while ((ret = sem_clockwait(&io->arrival, CLOCK_MONOTONIC, &ts)) != 0 && errno == EINTR) {
   }
-  if (ret == 0) {
+  int32_t arrived = ret == 0;
+  if (arrived)
     took_arrival(io);
-    return 1;
-  }
-  while (now_ns() < deadline_ns)
-    if (took_arrival(io)) return 1;
-  return 0;
+  else
+    while (!arrived && now_ns() < deadline_ns) arrived = took_arrival(io);
+  io->woke_ns = now_ns();
+  return arrived;
 }
+
+/* When the last cdpr_io_wait_arrival returned (CLOCK_MONOTONIC ns): the caller's time
+ * after its return minus this is what it waited for the GIL. */
+int64_t cdpr_io_woke_ns(const cdpr_io_t *io) { return io->woke_ns; }
 
 /* The header frame of the published messages (both default to "base"); 0 on failure. */
 int32_t cdpr_io_set_frame_id(cdpr_io_t *io, const char *frame_id) {
