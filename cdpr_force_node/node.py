@@ -215,7 +215,7 @@ class ForceNode(Node):
         self._io_note = self._make_rt_io(values["rt_io"])
         if self._io is None:
             self._state_sub = self.create_subscription(
-                PlatformState, topics.STATE.name, self._on_state, topics.STATE.qos
+                PlatformState, topics.STATE.name, self._on_state, topics.LATEST_QOS
             )
         self._take_in_tick = self._io is not None or values["loop_mode"] == "inline"
         self.create_subscription(
@@ -261,7 +261,7 @@ class ForceNode(Node):
         if not use:
             return note
         self._raw_state_sub = rt_io.executor_free_subscription(
-            self, PlatformState, topics.STATE.name, topics.STATE.qos
+            self, PlatformState, topics.STATE.name, topics.LATEST_QOS
         )
         threaded = bool(self.get_parameter("publisher_thread").value)
         prio = int(self.get_parameter("fifo_priority").value)

@@ -55,7 +55,7 @@ from cdpr_force_node.rt_io import SimIo
 from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
 from cdpr_tools.affinity import check_cpus, pin_process
 from cdpr_tools.ros_params import ParamSpec, check_value
-from cdpr_tools.topics import CABLE_BREAK, REQUEST_BREAK, SETPOINT, STATE
+from cdpr_tools.topics import CABLE_BREAK, LATEST_QOS, REQUEST_BREAK, SETPOINT, STATE
 
 from .dynamics import (
     SimState,
@@ -424,7 +424,7 @@ class SimNode(Node):
         self._warned: dict[str, float] = {}
         self.io_note = self._make_rt_io(p.rt_io)
         if self._io is None:
-            self.create_subscription(WinchSetpoint, SETPOINT.name, self._on_setpoint, SETPOINT.qos)
+            self.create_subscription(WinchSetpoint, SETPOINT.name, self._on_setpoint, LATEST_QOS)
         self.create_subscription(
             UInt16, REQUEST_BREAK.name, self._on_request_break, REQUEST_BREAK.qos
         )
@@ -449,7 +449,7 @@ class SimNode(Node):
         if not use:
             return note
         self._raw_setpoint_sub = rt_io.executor_free_subscription(
-            self, WinchSetpoint, SETPOINT.name, SETPOINT.qos
+            self, WinchSetpoint, SETPOINT.name, LATEST_QOS
         )
         self._io = SimIo(self.robot, self._raw_setpoint_sub, self._pub_state)
         self._io.set_frame_id(self.rt_params.frame_id)

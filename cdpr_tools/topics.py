@@ -19,6 +19,7 @@ __all__ = [
     "DIAGNOSTICS",
     "EFFORT_COMMANDS",
     "LATCHED_QOS",
+    "LATEST_QOS",
     "PARAMETER_EVENTS",
     "REQUEST_BREAK",
     "SETPOINT",
@@ -28,11 +29,22 @@ __all__ = [
     "TopicSpec",
 ]
 
-# 2 kHz streams: reliable so a recorder sees every message, keep_last so no publisher blocks;
-# 500 samples (0.25 s at 2 kHz) of history so a subscriber stalled by the OS can catch up.
+# 2 kHz streams: reliable so a recorder sees every message, keep_last so no publisher blocks.
+# A reliable reader that the OS stalls (a recorder on a busy CPU) is repaired from the
+# writer's history, so the writers keep 2000 samples (0.8 s at 2.5 kHz). Measured with a
+# recorder stopped by SIGSTOP: with 500, 0.4 s lost 315 setpoints; with 2000, 0.6 s none.
 STREAM_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
-    depth=500,
+    depth=2000,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+# The real-time consumers of a stream (the force node's states, the sim's setpoints) take
+# every waiting message and keep the newest: a short history bounds their catch-up after a
+# stall of their own.
+LATEST_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=16,
     reliability=ReliabilityPolicy.RELIABLE,
     durability=DurabilityPolicy.VOLATILE,
 )

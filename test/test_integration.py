@@ -8,6 +8,8 @@ puncture, the bag is complete, and bad messages/parameters are answered without 
 from __future__ import annotations
 
 import math
+import os
+import signal
 import time
 
 import numpy as np
@@ -90,6 +92,45 @@ def test_bag_is_complete_and_opens_with_the_mcap_reader(rescue_run):
     by_topic = {summary.channels[k].topic: v for k, v in stats.items()}
     assert by_topic[topics.STATE.name] == len(steps) == run.counts[topics.STATE.name]
     assert by_topic[topics.SETPOINT.name] == len(cycles)
+
+
+def _counters(bag) -> tuple[list[int], list[int]]:
+    """The step counters of the recorded states and the cycle counters of the setpoints."""
+    steps, cycles = [], []
+    with open(bag, "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        for _, ch, _, msg in reader.iter_decoded_messages(
+            topics=[topics.STATE.name, topics.SETPOINT.name]
+        ):
+            if ch.topic == topics.STATE.name:
+                steps.append(msg.step)
+            else:
+                cycles.append(msg.cycle)
+    return steps, cycles
+
+
+def test_a_recorder_the_os_stalls_for_half_a_second_loses_nothing(ros_domain, tmp_path):
+    """The writers' history repairs a reliable reader that did not run for 0.5 s (SIGSTOP:
+    1200 setpoints; the 500 samples of 0.3.0 lost ~300 after 0.4 s)."""
+    base = ["--ros-args", "--params-file", str(PARAMS)]
+    bag = tmp_path / "stalled.mcap"
+    force = NodeProcess("force_node", base, ros_domain, tmp_path)
+    rec = NodeProcess("recorder", ["-o", str(bag), *base], ros_domain, tmp_path)
+    sim = NodeProcess("sim_node", [*base, "-p", "max_duration:=5.0"], ros_domain, tmp_path)
+    try:
+        time.sleep(4.0)  # discovery, then motion: states and setpoints flowing
+        os.killpg(rec.proc.pid, signal.SIGSTOP)
+        time.sleep(0.5)
+        os.killpg(rec.proc.pid, signal.SIGCONT)
+        assert sim.wait(60.0) == 0, sim.log()[-2000:]
+    finally:
+        for p in (sim, force, rec):
+            p.stop()
+    steps, cycles = _counters(bag)
+    assert len(steps) > 4000 and len(cycles) > 8000, (len(steps), len(cycles))
+    assert np.all(np.diff(steps) == 1), "platform states lost"
+    gaps = [(int(c), int(d)) for c, d in zip(cycles, np.diff(cycles), strict=False) if d != 1]
+    assert not gaps, f"setpoints lost after (cycle, gap): {gaps[:10]}"
 
 
 def _spin_for(node: Node, seconds: float) -> None:
