@@ -18,6 +18,7 @@ __all__ = [
     "CABLE_BREAK",
     "DIAGNOSTICS",
     "EFFORT_COMMANDS",
+    "FAST_STREAM_QOS",
     "LATCHED_QOS",
     "LATEST_QOS",
     "PARAMETER_EVENTS",
@@ -29,11 +30,21 @@ __all__ = [
     "TopicSpec",
 ]
 
-# 2 kHz streams: reliable so a recorder sees every message, keep_last so no publisher blocks.
-# A reliable reader that the OS stalls (a recorder on a busy CPU) is repaired from the
-# writer's history, so the writers keep 2000 samples (0.8 s at 2.5 kHz). Measured with a
-# recorder stopped by SIGSTOP: with 500, 0.4 s lost 315 setpoints; with 2000, 0.6 s none.
+# Streams: reliable so a recorder sees every message, keep_last so no publisher blocks. A
+# reliable reader that the OS stalls (a recorder on a busy CPU) is repaired from the
+# writer's history, so the history is a time budget: 500 states are 0.5 s at 1 kHz.
 STREAM_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=500,
+    reliability=ReliabilityPolicy.RELIABLE,
+    durability=DurabilityPolicy.VOLATILE,
+)
+# The force node's setpoint and effort streams (2-2.5 kHz): 2000 samples, 0.8 s. Measured
+# with a recorder stopped by SIGSTOP: with 500, 0.4 s lost 315 setpoints; with 2000, 0.6 s
+# lost none of them. Not for the states: with a 2000-deep state writer too, bench/loop.py
+# gave a latency p50 of 103-130 instead of 77-95 us and 23-36 instead of 21-23 us per cycle
+# (6 runs; the cause is not traced).
+FAST_STREAM_QOS = QoSProfile(
     history=HistoryPolicy.KEEP_LAST,
     depth=2000,
     reliability=ReliabilityPolicy.RELIABLE,
@@ -67,10 +78,10 @@ class TopicSpec:
 STATE = TopicSpec("/cdpr/platform_state", "cdpr_msgs/msg/PlatformState", STREAM_QOS)
 CABLE_BREAK = TopicSpec("/cdpr/cable_break", "cdpr_msgs/msg/CableBreak", LATCHED_QOS)
 REQUEST_BREAK = TopicSpec("/cdpr/request_break", "std_msgs/msg/UInt16", LATCHED_QOS)
-SETPOINT = TopicSpec("/cdpr/winch_setpoint", "cdpr_msgs/msg/WinchSetpoint", STREAM_QOS)
+SETPOINT = TopicSpec("/cdpr/winch_setpoint", "cdpr_msgs/msg/WinchSetpoint", FAST_STREAM_QOS)
 # ros2_control forward_command_controller convention: /<controller>/commands.
 EFFORT_COMMANDS = TopicSpec(
-    "/winch_effort_controller/commands", "std_msgs/msg/Float64MultiArray", STREAM_QOS
+    "/winch_effort_controller/commands", "std_msgs/msg/Float64MultiArray", FAST_STREAM_QOS
 )
 DIAGNOSTICS = TopicSpec("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", STREAM_QOS)
 PARAMETER_EVENTS = TopicSpec(

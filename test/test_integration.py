@@ -109,9 +109,9 @@ def _counters(bag) -> tuple[list[int], list[int]]:
     return steps, cycles
 
 
-def test_a_recorder_the_os_stalls_for_half_a_second_loses_nothing(ros_domain, tmp_path):
-    """The writers' history repairs a reliable reader that did not run for 0.5 s (SIGSTOP:
-    1200 setpoints; the 500 samples of 0.3.0 lost ~300 after 0.4 s)."""
+def test_a_recorder_the_os_stalls_for_0_4_s_loses_nothing(ros_domain, tmp_path):
+    """The writers' history repairs a reliable reader that did not run for 0.4 s (SIGSTOP:
+    ~1000 setpoints, ~400 states; the 500 setpoints of 0.3.0 lost ~300)."""
     base = ["--ros-args", "--params-file", str(PARAMS)]
     bag = tmp_path / "stalled.mcap"
     force = NodeProcess("force_node", base, ros_domain, tmp_path)
@@ -120,7 +120,7 @@ def test_a_recorder_the_os_stalls_for_half_a_second_loses_nothing(ros_domain, tm
     try:
         time.sleep(4.0)  # discovery, then motion: states and setpoints flowing
         os.killpg(rec.proc.pid, signal.SIGSTOP)
-        time.sleep(0.5)
+        time.sleep(0.4)
         os.killpg(rec.proc.pid, signal.SIGCONT)
         assert sim.wait(60.0) == 0, sim.log()[-2000:]
     finally:
