@@ -24,6 +24,7 @@ __all__ = [
     "CompiledKernel",
     "KernelMode",
     "bind",
+    "keeping_the_gil",
     "load",
     "load_extension",
 ]
@@ -79,7 +80,7 @@ def load() -> tuple[ctypes.CDLL | None, str]:
     if _lib is not None or _why:
         return _lib, _why
     lib, _why = load_extension("_distribute", "run scripts/setup.sh")
-    _lib = bind(lib) if lib is not None else None
+    _lib = bind(keeping_the_gil(lib)) if lib is not None else None
     return _lib, _why
 
 
@@ -96,6 +97,15 @@ def load_extension(stem: str, hint: str) -> tuple[ctypes.CDLL | None, str]:
         return ctypes.CDLL(str(found[0])), ""
     except OSError as e:
         return None, f"cannot load {found[0]}: {e}"
+
+
+def keeping_the_gil(lib: ctypes.CDLL) -> ctypes.PyDLL:
+    """The same loaded library, its calls holding the GIL (ctypes.PyDLL): for the 2 kHz
+    calls of a few µs that never block. A CDLL call releases the GIL and must take it back;
+    a thread that took it meanwhile (the executor's) delays the loop by up to its switch
+    interval or the length of its own C call (measured: ~20 % of the rescue YAML's late
+    cycles were a tick of > 200 µs)."""
+    return ctypes.PyDLL(lib._name)
 
 
 def bind(lib: ctypes.CDLL) -> ctypes.CDLL:

@@ -19,7 +19,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .compiled import load_extension
+from .compiled import keeping_the_gil, load_extension
 
 __all__ = [
     "MAX_CABLES",
@@ -118,6 +118,7 @@ class _Platform(ctypes.Structure):
 
 
 _lib: ctypes.CDLL | None = None
+_fast: ctypes.PyDLL | None = None  # the calls that never block, holding the GIL
 _why = ""
 
 
@@ -126,7 +127,7 @@ def load() -> tuple[ctypes.CDLL | None, str]:
 
     Import rclpy first: the library links the rcl that rclpy has loaded.
     """
-    global _lib, _why
+    global _lib, _fast, _why
     if _lib is not None or _why:
         return _lib, _why
     lib, _why = load_extension("_rt_io", "ROS headers missing at build time?")
@@ -163,7 +164,14 @@ def load() -> tuple[ctypes.CDLL | None, str]:
     for name in ("cdpr_io_dropped", "cdpr_io_queued"):
         getattr(lib, name).argtypes = [_vp]
         getattr(lib, name).restype = ctypes.c_uint64
-    _lib = lib
+    # Per cycle, never blocking: the takes, a publish into the publisher thread's ring.
+    # The waits, the DDS writes and the thread's join release the GIL (lib).
+    fast = keeping_the_gil(lib)
+    for name in ("cdpr_io_take_states", "cdpr_io_take_setpoints", "cdpr_io_publish"):
+        getattr(fast, name).argtypes = getattr(lib, name).argtypes
+        getattr(fast, name).restype = getattr(lib, name).restype
+    fast.cdpr_io_woke_ns.argtypes, fast.cdpr_io_woke_ns.restype = [_vp], _i64
+    _lib, _fast = lib, fast
     return _lib, ""
 
 
@@ -212,7 +220,8 @@ class _Io:
             raise RuntimeError(why)
         if robot.m > MAX_CABLES or robot.pose_size > _MAX_POSE or robot.n > _MAX_POSE:
             raise ValueError(f"real-time I/O takes m <= {MAX_CABLES} and n <= {_MAX_POSE}")
-        self._lib, self._robot = lib, robot
+        self._lib, self._fast, self._robot = lib, _fast, robot
+        self._threaded = threaded
         self._io = lib.cdpr_io_create(
             robot.dof, robot.pose_size, robot.m, robot.n, int(threaded), int(fifo_priority)
         )
@@ -257,7 +266,7 @@ class _Io:
 
         # called from the 2 kHz tick
         """
-        return self._lib.cdpr_io_woke_ns(self._io) * 1e-9
+        return self._fast.cdpr_io_woke_ns(self._io) * 1e-9
 
     def _fail(self, code: int, what: str) -> RtIoError:
         text = (self._lib.cdpr_io_error(self._io) or b"").decode(errors="replace")
@@ -330,7 +339,7 @@ class RtIo(_Io):
 
         # called from the 2 kHz tick
         """
-        code = self._lib.cdpr_io_take_states(self._io, self._sub, self._state_ref)
+        code = self._fast.cdpr_io_take_states(self._io, self._sub, self._state_ref)
         if code:
             raise self._fail(code, "take PlatformState")
         st = self.state
@@ -393,7 +402,8 @@ class RtIo(_Io):
         sp.compute_time = compute
         sp.cycle = cycle
         sp.generation = generation
-        code = self._lib.cdpr_io_publish(self._io, *self._pubs, self._sp_ref)
+        lib = self._fast if self._threaded else self._lib  # without the thread: the DDS write
+        code = lib.cdpr_io_publish(self._io, *self._pubs, self._sp_ref)
         if code:
             raise self._fail(code, "publish setpoint")
 
@@ -433,7 +443,7 @@ class SimIo(_Io):
 
         # called from the 1 kHz stepping thread
         """
-        code = self._lib.cdpr_io_take_setpoints(self._io, self._sub, self._command_ref)
+        code = self._fast.cdpr_io_take_setpoints(self._io, self._sub, self._command_ref)
         if code:
             raise self._fail(code, "take WinchSetpoint")
         c = self.command
