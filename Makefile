@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh
 PY_SRC := cdpr_force_node cdpr_sim_node cdpr_tools bench test launch
 
-.PHONY: setup demo test lint format bench bench-kernel bench-loop bench-wakeup results clean
+.PHONY: setup demo test lint format bench bench-kernel bench-loop bench-wakeup bench-late results clean
 
 setup:
 	@bash scripts/setup.sh
@@ -30,6 +30,9 @@ bench-loop: setup
 
 bench-wakeup: setup
 	@$(ENV) && python bench/wakeup.py
+
+bench-late: setup
+	@$(ENV) && python bench/late_causes.py && python bench/late_causes.py --no-diagnostics
 
 SC = $(ENV) && python -m cdpr_tools.scenario
 FIG = --fig-dir docs/figures
