@@ -225,8 +225,13 @@ def test_replay_pause_topic_and_service(original: Path, ros_domain: int, tmp_pat
             time.sleep(0.2)
             assert len(got.times) == int(RATE_HZ * SECONDS)
             gaps = np.diff(got.times)
-            assert gaps.max() > 0.5  # the pause is a gap, not a burst afterwards
-            assert np.sort(gaps)[-2] < 0.05
+            assert gaps.max() > 0.5  # the pause (>= 0.8 s) is one gap ...
+            # ... next to which a scheduling hiccup of this test's executor is small (one of
+            # 0.145 s was seen on a loaded CI run: receive times are callback times here)
+            assert np.sort(gaps)[-2] < 0.5
+            # ... and not a burst afterwards: the rest keeps the recorded pace
+            after = np.asarray(got.times[int(np.argmax(gaps)) + 1 :])
+            assert after[-1] - after[0] >= 0.8 * (len(after) - 1) / RATE_HZ
         finally:
             executor.shutdown(timeout_sec=1)
             node.destroy_node()
