@@ -393,6 +393,7 @@ class ForceNode(Node):
         if busy:
             margin = max(margin, spin)
         clock = time.monotonic
+        self._stats.c_wait = executor is None and io is not None  # wake/GIL diagnostics
         deadline = clock()
         while self._running and rclpy.ok(context=self.context):
             try:
@@ -410,9 +411,10 @@ class ForceNode(Node):
             if executor is None and io is not None:  # one wait in C, without the GIL
                 if left > 0:
                     arrived = io.wait_state(deadline, spin)  # True only when triggered
-                    self._note_wake(io.woke(), deadline)
+                    now = clock()
+                    self._note_wake(io.woke(), deadline, now)
                     if arrived:
-                        deadline = clock()  # a new state: its cycle now, the grid from here
+                        deadline = now  # a new state: its cycle now, the grid from here
                 elif left < -period:
                     deadline = clock()
             elif left > 0 and busy:
@@ -423,12 +425,11 @@ class ForceNode(Node):
             elif left < -period:  # far behind: resynchronise instead of bursting
                 deadline = clock()
 
-    def _note_wake(self, woke: float, deadline: float) -> None:
+    def _note_wake(self, woke: float, deadline: float, now: float) -> None:
         # called from the 2 kHz tick
         st = self._stats
-        st.c_wait = True
         st.max_wake_late = max(st.max_wake_late, woke - deadline)
-        st.max_gil_wait = max(st.max_gil_wait, time.monotonic() - woke)
+        st.max_gil_wait = max(st.max_gil_wait, now - woke)
 
     @property
     def rt_params(self) -> ForceParams:

@@ -30,42 +30,32 @@ __all__ = [
     "TopicSpec",
 ]
 
+
+def _reliable(depth: int, durability: DurabilityPolicy = DurabilityPolicy.VOLATILE) -> QoSProfile:
+    return QoSProfile(
+        history=HistoryPolicy.KEEP_LAST,
+        depth=depth,
+        reliability=ReliabilityPolicy.RELIABLE,
+        durability=durability,
+    )
+
+
 # Streams: reliable so a recorder sees every message, keep_last so no publisher blocks. A
 # reliable reader that the OS stalls (a recorder on a busy CPU) is repaired from the
 # writer's history, so the history is a time budget: 500 states are 0.5 s at 1 kHz.
-STREAM_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=500,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+STREAM_QOS = _reliable(500)
 # The force node's setpoint and effort streams (2-2.5 kHz): 2000 samples, 0.8 s. Measured
 # with a recorder stopped by SIGSTOP: with 500, 0.4 s lost 315 setpoints; with 2000, 0.6 s
 # lost none of them. Not for the states: with a 2000-deep state writer too, bench/loop.py
 # gave a latency p50 of 103-130 instead of 77-95 us and 23-36 instead of 21-23 us per cycle
 # (6 runs; the cause is not traced).
-FAST_STREAM_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=2000,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+FAST_STREAM_QOS = _reliable(2000)
 # The real-time consumers of a stream (the force node's states, the sim's setpoints) take
 # every waiting message and keep the newest: a short history bounds their catch-up after a
 # stall of their own.
-LATEST_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=16,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.VOLATILE,
-)
+LATEST_QOS = _reliable(16)
 # Events a late joiner must still see (cable breaks).
-LATCHED_QOS = QoSProfile(
-    history=HistoryPolicy.KEEP_LAST,
-    depth=16,
-    reliability=ReliabilityPolicy.RELIABLE,
-    durability=DurabilityPolicy.TRANSIENT_LOCAL,
-)
+LATCHED_QOS = _reliable(16, DurabilityPolicy.TRANSIENT_LOCAL)
 
 
 @dataclass(frozen=True)

@@ -77,17 +77,9 @@ def test_bag_is_complete_and_opens_with_the_mcap_reader(rescue_run):
         channels = {c.topic: c for c in summary.channels.values()}
         assert {t.name for t in topics.TOPICS} <= set(channels)
         assert all("offered_qos_profiles" in c.metadata for c in channels.values())
-        steps, cycles = [], []
-        for _, ch, _, msg in reader.iter_decoded_messages(
-            topics=[topics.STATE.name, topics.SETPOINT.name]
-        ):
-            (steps if ch.topic == topics.STATE.name else cycles).append(
-                msg.step if ch.topic == topics.STATE.name else msg.cycle
-            )
     # Every message published after the recorder matched is there: no gaps in the counters.
-    gaps = [(int(c), int(d)) for c, d in zip(cycles, np.diff(cycles), strict=False) if d != 1]
-    assert np.all(np.diff(steps) == 1), "platform states lost"
-    assert not gaps, f"setpoints lost after (cycle, gap): {gaps[:10]}"
+    steps, cycles = _counters(bag)
+    _assert_no_gaps(steps, cycles)
     stats = summary.statistics.channel_message_counts
     by_topic = {summary.channels[k].topic: v for k, v in stats.items()}
     assert by_topic[topics.STATE.name] == len(steps) == run.counts[topics.STATE.name]
@@ -109,6 +101,12 @@ def _counters(bag) -> tuple[list[int], list[int]]:
     return steps, cycles
 
 
+def _assert_no_gaps(steps: list[int], cycles: list[int]) -> None:
+    gaps = [(int(c), int(d)) for c, d in zip(cycles, np.diff(cycles), strict=False) if d != 1]
+    assert np.all(np.diff(steps) == 1), "platform states lost"
+    assert not gaps, f"setpoints lost after (cycle, gap): {gaps[:10]}"
+
+
 def test_a_recorder_the_os_stalls_for_0_4_s_loses_nothing(ros_domain, tmp_path):
     """The writers' history repairs a reliable reader that did not run for 0.4 s (SIGSTOP:
     ~1000 setpoints, ~400 states; the 500 setpoints of 0.3.0 lost ~300)."""
@@ -128,9 +126,7 @@ def test_a_recorder_the_os_stalls_for_0_4_s_loses_nothing(ros_domain, tmp_path):
             p.stop()
     steps, cycles = _counters(bag)
     assert len(steps) > 4000 and len(cycles) > 8000, (len(steps), len(cycles))
-    assert np.all(np.diff(steps) == 1), "platform states lost"
-    gaps = [(int(c), int(d)) for c, d in zip(cycles, np.diff(cycles), strict=False) if d != 1]
-    assert not gaps, f"setpoints lost after (cycle, gap): {gaps[:10]}"
+    _assert_no_gaps(steps, cycles)
 
 
 def _spin_for(node: Node, seconds: float) -> None:
