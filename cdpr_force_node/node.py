@@ -97,6 +97,7 @@ def check_values(values: dict[str, Any], robot: RobotModel, specs: dict) -> str 
 _CALLBACK_MARGIN = 150e-6
 # A cycle this close to its deadline starts at once: a sleep would wake 50-100 us late.
 _EARLY_START = 20e-6
+_DIAG_PERIOD = 1.0  # s, /diagnostics
 
 
 class PhaseLock:
@@ -144,7 +145,8 @@ class _Snapshot(NamedTuple):
 
 
 class _Stats:
-    """Loop timing statistics, written by the tick, read by the diagnostics timer."""
+    """Loop timing statistics, written by the tick, read by /diagnostics (in thread mode
+    the loop thread itself between two cycles, else an executor timer)."""
 
     def __init__(self) -> None:
         self.cycles = 0
@@ -221,7 +223,9 @@ class ForceNode(Node):
         self.create_subscription(
             CableBreak, topics.CABLE_BREAK.name, self._on_break, topics.CABLE_BREAK.qos
         )
-        self.create_timer(1.0, self._publish_diagnostics)
+        if values["loop_mode"] != "thread":
+            # thread mode: the loop thread publishes them between two cycles (_run_loop)
+            self.create_timer(_DIAG_PERIOD, self._publish_diagnostics)
 
         self._msg = WinchSetpoint()
         self._effort = Float64MultiArray()
@@ -395,9 +399,16 @@ class ForceNode(Node):
         clock = time.monotonic
         self._stats.c_wait = executor is None and io is not None  # wake/GIL diagnostics
         deadline = clock()
+        # Thread mode publishes /diagnostics from here, right after a cycle (~35 us, well
+        # inside the wait): a 1 Hz timer woke the main thread's executor, whose Python work
+        # then held the GIL when the loop woke (most GIL-caused late cycles, 0.3.1).
+        diag_due = deadline + _DIAG_PERIOD if executor is None else math.inf
         while self._running and rclpy.ok(context=self.context):
             try:
                 self.tick()
+                if (now := clock()) >= diag_due:
+                    diag_due = max(diag_due + _DIAG_PERIOD, now)
+                    self._publish_diagnostics()
             except (RCLError, RtIoError):
                 if rclpy.ok(context=self.context):
                     raise
