@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh
 PY_SRC := cdpr_force_node cdpr_sim_node cdpr_tools bench test launch
 
-.PHONY: setup demo test lint format bench bench-kernel bench-loop bench-wakeup bench-late results clean
+.PHONY: setup demo test lint format bench bench-kernel bench-loop bench-wakeup bench-late bench-trace results clean
 
 setup:
 	@bash scripts/setup.sh
@@ -33,6 +33,9 @@ bench-wakeup: setup
 
 bench-late: setup
 	@$(ENV) && python bench/late_causes.py && python bench/late_causes.py --no-diagnostics
+
+bench-trace: setup  # root: ftrace on the loop's CPU
+	@$(ENV) && python bench/trace_late.py
 
 SC = $(ENV) && python -m cdpr_tools.scenario
 FIG = --fig-dir docs/figures

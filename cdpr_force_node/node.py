@@ -28,7 +28,13 @@ from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
 from cdpr_tools import topics
-from cdpr_tools.affinity import middleware_threads, pin_process, pin_thread, set_fifo
+from cdpr_tools.affinity import (
+    middleware_threads,
+    name_thread,
+    pin_process,
+    pin_thread,
+    set_fifo,
+)
 from cdpr_tools.ros_params import check_value, declare_params
 
 from . import rt_io
@@ -359,6 +365,7 @@ class ForceNode(Node):
 
     # ---- the real-time path -----------------------------------------------------------
     def _realtime(self) -> None:
+        name_thread("cdpr_force_loop")
         cpus = self.get_parameter("loop_cpu_affinity").value
         if cpus and (why := pin_thread(cpus)):
             self.get_logger().warn(f"loop_cpu_affinity: {why}")

@@ -53,7 +53,7 @@ from cdpr_force_node.errors import CdprError, ConfigError
 from cdpr_force_node.robot import RobotModel, load_robot
 from cdpr_force_node.rt_io import SimIo
 from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
-from cdpr_tools.affinity import check_cpus, pin_process
+from cdpr_tools.affinity import check_cpus, name_thread, pin_process
 from cdpr_tools.ros_params import ParamSpec, check_value
 from cdpr_tools.topics import CABLE_BREAK, LATEST_QOS, REQUEST_BREAK, SETPOINT, STATE
 
@@ -554,6 +554,7 @@ class SimNode(Node):
 
     def _run(self) -> None:
         """Step at absolute deadlines anchor + k dt / realtime_factor (monotonic clock)."""
+        name_thread("cdpr_sim_step")
         if self.rt_params.fifo_priority > 0:
             try:  # pid 0 from this thread: only the stepping thread
                 os.sched_setscheduler(

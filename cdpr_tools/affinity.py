@@ -9,10 +9,13 @@ fatal (as SCHED_FIFO without rtprio rights).
 from __future__ import annotations
 
 import os
+import threading
 from collections.abc import Sequence
 from typing import Any
 
-__all__ = ["check_cpus", "middleware_threads", "pin_process", "pin_thread", "set_fifo"]
+__all__ = [
+    "check_cpus", "middleware_threads", "name_thread", "pin_process", "pin_thread", "set_fifo",
+]  # fmt: skip
 
 
 def check_cpus(value: Any) -> str | None:
@@ -25,6 +28,16 @@ def check_cpus(value: Any) -> str | None:
     if any(not isinstance(c, int) or c < 0 for c in cpus):
         return f"CPU indices must be integers >= 0, got {cpus}"
     return None
+
+
+def name_thread(name: str) -> None:
+    """Give the calling thread its kernel name (``top -H``, ``ps -L``, ftrace; at most 15
+    bytes): Python 3.11's thread names are not the kernel's."""
+    try:
+        with open(f"/proc/self/task/{threading.get_native_id()}/comm", "w") as f:
+            f.write(name[:15])
+    except OSError:
+        pass  # no procfs: only cosmetic
 
 
 def pin_thread(cpus: Sequence[int]) -> str | None:

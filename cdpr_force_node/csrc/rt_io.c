@@ -162,6 +162,7 @@ static int64_t now_ns(void) {
 
 static void *publisher_main(void *arg) {
   cdpr_io_t *io = arg;
+  pthread_setname_np(pthread_self(), "cdpr_rt_publish"); /* top -H, ftrace */
   for (;;) {
     while (sem_wait(&io->ready) != 0 && errno == EINTR) {
     }
