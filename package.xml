@@ -2,7 +2,7 @@
 <?xml-model href="http://download.ros.org/schema/package_format3.xsd" schematypens="http://www.w3.org/2001/XMLSchema"?>
 <package format="3">
   <name>cdpr_control</name>
-  <version>0.3.1</version>
+  <version>0.3.2</version>
   <description>Force control for cable-driven parallel robots: puncture and nearest corner force distribution at 2 kHz, a platform simulator with cable breaks, an MCAP recorder and replay tools.</description>
   <maintainer email="dev@example.com">CDPR force-control developers</maintainer>
   <license>Apache-2.0</license>

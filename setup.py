@@ -48,7 +48,7 @@ def _rt_io_extension() -> list[Extension]:
 
 setup(
     name=package_name,
-    version="0.3.1",
+    version="0.3.2",
     packages=["cdpr_force_node", "cdpr_sim_node", "cdpr_tools"],
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),

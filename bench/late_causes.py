@@ -10,8 +10,9 @@ put down to one cause, checked in this order:
 - GIL: the wait returned in time, but Python got the GIL back > 200 us later;
 - other.
 
-``--no-diagnostics`` skips the force node's 1 Hz /diagnostics callback, the main thread's
-regular Python work (in 0.3.1 it was the source of ~2/3 of the GIL waits > 200 us).
+``--no-diagnostics`` skips the force node's 1 Hz /diagnostics publish (since 0.3.2 the loop
+thread's own, between two cycles; in 0.3.1 a main-thread timer, the source of ~2/3 of the
+GIL waits > 200 us).
 
 Run: .venv/bin/python bench/late_causes.py [--seconds 30] [--no-diagnostics]
 """

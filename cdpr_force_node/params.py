@@ -104,8 +104,9 @@ def _spec():  # built lazily so the maths package does not import rclpy at impor
           low=1.0, high=10000.0),
         S("loop_mode", "string", "inline", "'inline': one thread runs the loop with absolute "
           "deadlines and serves the executor's callbacks (breaks, parameters, diagnostics) "
-          "in the time left before each deadline; 'thread': the loop in its own thread, the "
-          "executor in the main thread (with rt_io 'compiled': state_trigger); 'timer': an "
+          "in the time left before each deadline; 'thread': the loop in its own thread (it "
+          "also publishes /diagnostics), the executor in the main thread (with rt_io "
+          "'compiled': state_trigger); 'timer': an "
           "rclpy timer on the executor", choices=LOOP_MODES, read_only=True),
         S("fifo_priority", "int", 0, "SCHED_FIFO priority of the control loop thread (inline: "
           "the main thread) "
