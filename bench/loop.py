@@ -54,6 +54,7 @@ CANDIDATES: dict[str, dict[str, object]] = {
     "inline/pinned-busy": {**_PINNED, "loop_mode": "inline", "busy_wait": False},
     "thread/pinned": {**_PINNED, "loop_mode": "thread"},
     "thread/pinned-dds": {**_PINNED, "loop_mode": "thread", "middleware_fifo_priority": 0},
+    "thread/pinned-grid": {**_PINNED, "loop_mode": "thread", "state_trigger": False},
     # the node's defaults: no pinning, no spinning
     "inline": {**_FREE, "loop_mode": "inline"},
     "inline+busy": {**_FREE, "loop_mode": "inline", "busy_wait": True},
