@@ -239,13 +239,18 @@ class ForceNode(Node):
             MultiArrayDimension(label="cables", size=self.robot.m, stride=self.robot.m)
         ]
         self._running = True
+        self.failed = False  # the loop thread died: main() exits 1
         self._thread: threading.Thread | None = None
         self._timer = None
         if values["loop_mode"] == "timer":
             self._timer = self.create_timer(1.0 / self.rt_params.control_rate, self.tick)
         elif values["loop_mode"] == "thread":
             self._thread = threading.Thread(
-                target=self._run_loop, args=(None,), name="cdpr_force_loop", daemon=True
+                target=self._loop_thread, name="cdpr_force_loop", daemon=True
+            )
+            # a dead loop publishes nothing: it wakes the main thread, which shuts down
+            self._loop_died = self.create_guard_condition(
+                lambda: rclpy.try_shutdown(context=self.context)
             )
         if values["cpu_affinity"] and (why := pin_process(values["cpu_affinity"])):
             self.get_logger().warn(f"cpu_affinity: {why}")
@@ -375,6 +380,15 @@ class ForceNode(Node):
                 os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(prio))
             except (OSError, AttributeError) as err:
                 self.get_logger().warn(f"SCHED_FIFO {prio} not allowed ({err}); normal priority")
+
+    def _loop_thread(self) -> None:
+        try:
+            self._run_loop(None)
+        except Exception as err:  # a bug, or rcl failing: stop the node, do not idle on
+            self.failed = True
+            self.get_logger().fatal(f"control loop died at cycle {self._stats.cycles}: {err!r}")
+            self._loop_died.trigger()
+            raise
 
     def spin_inline(self, executor: Any) -> None:
         """loop_mode 'inline': the control loop in the calling thread, which also serves the
@@ -638,13 +652,13 @@ def main(args: list[str] | None = None) -> int:
         executor.add_node(node)
         if node.get_parameter("loop_mode").value == "inline":
             node.spin_inline(executor)
-            return code
-        node.start()
-        if kind == "single":
+        elif kind == "single":
+            node.start()
             # Wakes for callbacks only: a polling spin_once(0.1) took the GIL from the loop
             # thread 10 times a second, delaying 1 % of the states by ~500 us.
             executor.spin()
         else:
+            node.start()
             # EventsExecutor.spin() of the Jazzy 7.1.5 wheel runs no callbacks; spin_once does.
             while rclpy.ok(context=node.context):
                 executor.spin_once(timeout_sec=0.1)
@@ -653,6 +667,7 @@ def main(args: list[str] | None = None) -> int:
     finally:
         if node is not None:
             node.stop()
+            code = code or int(node.failed)
             node.destroy_node()
         rclpy.try_shutdown()
     return code

@@ -204,7 +204,7 @@ PARAMS: tuple[ParamSpec, ...] = (
         "hold_timeout",
         "double",
         0.0,
-        "With max_duration set: give up (exit code 3) if still holding after this many "
+        "Give up (exit code 3) if no controller setpoint came within this many "
         "steps' worth of time [s]; 0 = wait forever",
         unit="",
         low=0.0,
@@ -412,7 +412,8 @@ class SimNode(Node):
         self._answered = threading.Event()  # lockstep: a setpoint for the latest state came
         self._awaited_stamp_ns = 0
         self._lockstep_misses = 0
-        self.failed = False
+        self.failed = False  # the stepping thread died: main() exits 1
+        self.gave_up = False  # hold_timeout: main() exits 3
         self._stop = threading.Event()
         self._lateness = np.zeros(_RING_MASK + 1)  # ring buffer of wake-up lateness [s]
         self._reanchors = 0
@@ -593,7 +594,7 @@ class SimNode(Node):
                     and self.latest_command is None
                     and self.step * dt >= p.hold_timeout
                 ):
-                    self.failed = True
+                    self.gave_up = True
                     self.get_logger().error(f"no controller setpoint after {p.hold_timeout} s")
                     break
                 deadline = anchor + round((self.step - anchor_step) * dt_ns / rtf)
@@ -802,7 +803,7 @@ def main(args: list[str] | None = None) -> int:
                     stats.get("lockstep_misses", 0.0),
                 )
             )
-            code = code or int(node.failed)
+            code = code or (1 if node.failed else 3 if node.gave_up else 0)
             node.destroy_node()
         rclpy.try_shutdown()
     return code

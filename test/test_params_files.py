@@ -15,6 +15,7 @@ from cdpr_force_node.params import FORCE_PARAMS, robot_defaults
 from cdpr_force_node.robot import load_robot, resolve_robot_file
 from cdpr_sim_node.node import PARAMS as SIM_PARAMS
 from cdpr_sim_node.node import check_params
+from cdpr_tools.ros_params import markdown_table
 
 ROOT = Path(__file__).resolve().parent.parent
 PARAM_FILES = sorted((ROOT / "config" / "params").glob("*.yaml"))
@@ -36,10 +37,13 @@ def test_params_file_is_valid_for_both_nodes(path: Path) -> None:
     assert check_params(sim, robot) is None
 
 
-def test_readme_documents_every_parameter() -> None:
-    readme = (ROOT / "README.md").read_text()
-    for spec in (*FORCE_PARAMS(), *SIM_PARAMS):
-        assert f"| `{spec.name}` |" in readme, spec.name
+def test_readme_documents_every_parameter_as_declared() -> None:
+    """Each parameter's README row is the one its spec makes (type, default, unit, range,
+    description): a changed description or range cannot leave the README behind."""
+    readme = (ROOT / "README.md").read_text().splitlines()
+    for specs in (FORCE_PARAMS(), SIM_PARAMS):
+        for spec, row in zip(specs, markdown_table(specs).splitlines()[2:], strict=True):
+            assert row in readme, f"README row of {spec.name} differs from: {row}"
 
 
 def test_a_bad_params_file_is_caught() -> None:

@@ -346,6 +346,15 @@ def test_bad_parameter_sets_are_rejected_with_a_reason(start_sim, probe) -> None
     assert sim.proc.poll() is None, sim.output()
 
 
+def test_no_controller_within_hold_timeout_exits_with_code_3(domain: int, tmp_path: Path) -> None:
+    sim = Sim(domain, tmp_path / "hold.log", hold_timeout=0.3)
+    try:
+        assert sim.wait(timeout=15.0) == 3, sim.output()
+        assert "no controller setpoint after 0.3 s" in sim.output()
+    finally:
+        sim.close()
+
+
 def test_bad_startup_override_fails_fast_with_a_message(domain: int, tmp_path: Path) -> None:
     sim = Sim(domain, tmp_path / "bad.log", initial_pose="[0.1, 0.2, 0.3]")
     try:
