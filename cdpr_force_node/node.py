@@ -248,10 +248,6 @@ class ForceNode(Node):
             self._thread = threading.Thread(
                 target=self._loop_thread, name="cdpr_force_loop", daemon=True
             )
-            # a dead loop publishes nothing: it wakes the main thread, which shuts down
-            self._loop_died = self.create_guard_condition(
-                lambda: rclpy.try_shutdown(context=self.context)
-            )
         if values["cpu_affinity"] and (why := pin_process(values["cpu_affinity"])):
             self.get_logger().warn(f"cpu_affinity: {why}")
         prio = values["middleware_fifo_priority"]
@@ -387,7 +383,9 @@ class ForceNode(Node):
         except Exception as err:  # a bug, or rcl failing: stop the node, do not idle on
             self.failed = True
             self.get_logger().fatal(f"control loop died at cycle {self._stats.cycles}: {err!r}")
-            self._loop_died.trigger()
+            # the shutdown wakes the main thread's executor (a guard condition would do it
+            # more gently, but the EventsExecutor refuses nodes that have one)
+            rclpy.try_shutdown(context=self.context)
             raise
 
     def spin_inline(self, executor: Any) -> None:
@@ -660,7 +658,7 @@ def main(args: list[str] | None = None) -> int:
         else:
             node.start()
             # EventsExecutor.spin() of the Jazzy 7.1.5 wheel runs no callbacks; spin_once does.
-            while rclpy.ok(context=node.context):
+            while rclpy.ok(context=node.context) and not node.failed:
                 executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

@@ -27,8 +27,8 @@ ARGS = [
 ]  # fmt: skip
 
 
-def _main_with_watchdog(seconds: float) -> tuple[int, bool]:
-    """force_node.main(ARGS); after ``seconds`` a watchdog shuts rclpy down. Returns the
+def _main_with_watchdog(seconds: float, extra: list[str] | None = None) -> tuple[int, bool]:
+    """force_node.main(ARGS + extra); after ``seconds`` a watchdog shuts rclpy down. Returns the
     exit code and whether the watchdog had to."""
     fired = threading.Event()
 
@@ -41,14 +41,15 @@ def _main_with_watchdog(seconds: float) -> tuple[int, bool]:
     switch = sys.getswitchinterval()  # the node lowers it for its loop thread
     threading.Thread(target=watchdog, daemon=True).start()
     try:
-        code = force_node.main(list(ARGS))
+        code = force_node.main([*ARGS, *(extra or [])])
     finally:
         done.set()
         sys.setswitchinterval(switch)
     return code, fired.is_set()
 
 
-def test_a_dying_loop_thread_stops_the_node_with_exit_code_1(ros_domain, monkeypatch):
+@pytest.mark.parametrize("executor", ["single", "events"])
+def test_a_dying_loop_thread_stops_the_node_with_exit_code_1(ros_domain, monkeypatch, executor):
     ticks = [0]
     real = force_node.ForceNode.tick
 
@@ -60,7 +61,7 @@ def test_a_dying_loop_thread_stops_the_node_with_exit_code_1(ros_domain, monkeyp
 
     monkeypatch.setattr(force_node.ForceNode, "tick", failing_tick)
     monkeypatch.setattr(threading, "excepthook", lambda args: None)  # the expected traceback
-    code, watchdog = _main_with_watchdog(20.0)
+    code, watchdog = _main_with_watchdog(20.0, ["-p", f"executor:={executor}"])
     assert not watchdog, "the node went on without its control loop"
     assert code == 1
     assert ticks[0] == 200
