@@ -601,16 +601,16 @@ class SimNode(Node):
                 remaining = deadline - time.monotonic_ns()
                 if remaining > 0:
                     time.sleep(remaining * 1e-9)
-                if (
-                    p.lockstep_timeout > 0.0
-                    and self.latest_command is not None
-                    and not self._answered.is_set()
-                ):
-                    # Only a wait that blocked pauses wall time: re-anchoring after every step
-                    # would add each wake-up's lateness to the period (0.85x real time).
-                    if not self._wait_answer(p.lockstep_timeout):
-                        self._lockstep_misses += 1
-                    anchor, anchor_step = time.monotonic_ns(), self.step
+                if p.lockstep_timeout > 0.0 and self.latest_command is not None:
+                    if self._io is not None and not self._answered.is_set():
+                        self._take_setpoints()  # an answer already here is no wait
+                    if not self._answered.is_set():
+                        # Only a wait that blocks pauses wall time: re-anchoring after every
+                        # step adds each wake-up's lateness to the period (0.85-0.9x real
+                        # time; with the compiled I/O until 0.3.2, which took answers here).
+                        if not self._wait_answer(p.lockstep_timeout):
+                            self._lockstep_misses += 1
+                        anchor, anchor_step = time.monotonic_ns(), self.step
         except Exception as err:  # a bug: report it and let main() exit non-zero
             self.failed = True
             self.get_logger().fatal(f"stepping thread died at step {self.step}: {err!r}")

@@ -238,6 +238,35 @@ def test_scheduled_break_is_published_once_and_late_joiners_get_it(
     assert "cable 1 broke (scheduled)" in sim.output()
 
 
+def test_lockstep_with_a_prompt_controller_keeps_real_time(start_sim, probe) -> None:
+    """A controller that answers each state at once never makes the lockstep wait: the sim
+    keeps 1 kHz of wall time. (It ran at ~0.89x when it re-anchored after every step,
+    having taken the waiting answer only inside the lockstep wait.)"""
+    pub = probe.node.create_publisher(WinchSetpoint, SETPOINT.name, SETPOINT.qos)
+
+    def answer(msg: PlatformState) -> None:
+        pub.publish(
+            WinchSetpoint(
+                state_stamp=msg.header.stamp, forces=[10.0] * 5, cable_active=[True] * 5,
+                method=WinchSetpoint.METHOD_PUNCTURE,
+            )
+        )  # fmt: skip
+
+    probe.node.create_subscription(PlatformState, STATE.name, answer, STATE.qos)
+    sim = start_sim(max_duration=8.0, lockstep_timeout=0.02)
+
+    def moving() -> bool:
+        return bool(probe.states) and list(probe.states[-1][1].applied_forces) == [10.0] * 5
+
+    assert probe.spin_until(moving, 10.0), sim.output()
+    probe.spin_for(0.5)  # the backlog of the hold
+    probe.states.clear()
+    probe.spin_for(2.0)
+    (t0, first), (t1, last) = probe.states[0], probe.states[-1]
+    rate = (last.step - first.step) / (t1 - t0)
+    assert rate > 960.0, f"{rate:.0f} steps per wall second in lockstep"
+
+
 def test_bad_setpoints_and_break_requests_do_not_kill_it(start_sim, probe) -> None:
     breaks: list[CableBreak] = []
     probe.subscribe_breaks(breaks)
