@@ -11,6 +11,7 @@ from __future__ import annotations
 import array
 import math
 import os
+import signal
 import sys
 import threading
 import time
@@ -24,6 +25,7 @@ from rclpy._rclpy_pybind11 import RCLError
 from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
+from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
 from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
@@ -239,6 +241,7 @@ class ForceNode(Node):
             MultiArrayDimension(label="cables", size=self.robot.m, stride=self.robot.m)
         ]
         self._running = True
+        self._stop_lock = threading.Lock()
         self.failed = False  # the loop thread died: main() exits 1
         self._thread: threading.Thread | None = None
         self._timer = None
@@ -300,15 +303,28 @@ class ForceNode(Node):
             self._thread.start()
 
     def stop(self) -> None:
+        """End the loop, publish what the publisher ring still holds, free the C I/O
+        (idempotent; the context must still be valid for the last publishes)."""
+        with self._stop_lock:
+            self._running = False
+            if self._thread is not None and self._thread.is_alive():
+                self._thread.join(timeout=1.0)
+            if self._io is not None and (self._thread is None or not self._thread.is_alive()):
+                self._io.close()
+                self._io = None
+            if self._raw_state_sub is not None and self._io is None:
+                self._raw_state_sub.destroy_when_not_in_use()
+                self._raw_state_sub = None
+
+    def request_stop(self) -> None:
+        """Stop from another thread (SIGINT/SIGTERM): the loop thread ends and its queued
+        setpoints go out before the context shuts down, which wakes the executor. Inline,
+        the loop returns at its next cycle and main() stops the node."""
         self._running = False
-        if self._thread is not None and self._thread.is_alive():
-            self._thread.join(timeout=1.0)
-        if self._io is not None and (self._thread is None or not self._thread.is_alive()):
-            self._io.close()
-            self._io = None
-        if self._raw_state_sub is not None and self._io is None:
-            self._raw_state_sub.destroy_when_not_in_use()
-            self._raw_state_sub = None
+        if self._thread is not None:
+            self.stop()
+        if self._thread is not None or self._timer is not None:
+            rclpy.try_shutdown(context=self.context)
 
     # ---- configuration ----------------------------------------------------------------
     def _on_set(self, params: list) -> SetParametersResult:
@@ -367,7 +383,7 @@ class ForceNode(Node):
     # ---- the real-time path -----------------------------------------------------------
     def _realtime(self) -> None:
         name_thread("cdpr_force_loop")
-        cpus = self.get_parameter("loop_cpu_affinity").value
+        cpus = self._values["loop_cpu_affinity"]  # read-only; unset: get_parameter raises
         if cpus and (why := pin_thread(cpus)):
             self.get_logger().warn(f"loop_cpu_affinity: {why}")
         prio = int(self.get_parameter("fifo_priority").value)
@@ -628,8 +644,49 @@ class ForceNode(Node):
         st.max_wake_late = st.max_gil_wait = 0.0
 
 
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
+
+
+class _StopSignals:
+    """SIGINT/SIGTERM for a node whose main thread waits in C: rclpy's own handler shuts the
+    context down at once, before the loop has stopped, so what the publisher ring still
+    held could not be published. Here any thread that receives the signal writes it to a
+    pipe (CPython's C handler, ``signal.set_wakeup_fd``), and a thread reading the pipe
+    stops the node in order: loop, ring, context. Main thread only (the signal module's
+    rule)."""
+
+    def __init__(self) -> None:
+        self._read, self._write = os.pipe()
+        os.set_blocking(self._write, False)
+        self._old_fd = signal.set_wakeup_fd(self._write)
+        self._old = {s: signal.signal(s, lambda *_: None) for s in _STOP_SIGNALS}
+        self._done = False
+        self._thread: threading.Thread | None = None
+
+    def watch(self, node: ForceNode) -> None:
+        def wait() -> None:
+            os.read(self._read, 1)
+            if not self._done:
+                node.request_stop()
+
+        self._thread = threading.Thread(target=wait, name="cdpr_stop_signal", daemon=True)
+        self._thread.start()
+
+    def close(self) -> None:
+        self._done = True
+        os.write(self._write, b"\0")  # ends the reader if no signal came
+        if self._thread is not None:
+            self._thread.join(1.0)
+        signal.set_wakeup_fd(self._old_fd)
+        for sig, handler in self._old.items():
+            signal.signal(sig, handler)
+        os.close(self._read)
+        os.close(self._write)
+
+
 def main(args: list[str] | None = None) -> int:
-    rclpy.init(args=args)
+    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    stop = _StopSignals() if threading.current_thread() is threading.main_thread() else None
     node = None
     code = 0
     try:
@@ -638,6 +695,8 @@ def main(args: list[str] | None = None) -> int:
         except (CdprError, ParameterException) as err:  # bad robot file or params file
             rclpy.logging.get_logger("cdpr_force_node").fatal(f"bad configuration: {err}")
             return 2
+        if stop is not None:
+            stop.watch(node)
         kind = node.get_parameter("executor").value
         if kind == "auto":
             kind = "events" if node.get_parameter("loop_mode").value == "inline" else "single"
@@ -663,6 +722,8 @@ def main(args: list[str] | None = None) -> int:
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
+        if stop is not None:
+            stop.close()
         if node is not None:
             node.stop()
             code = code or int(node.failed)

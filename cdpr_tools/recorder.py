@@ -48,6 +48,7 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter, parameter_value_to_python
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
 from cdpr_tools import topics as topic_table
@@ -345,6 +346,21 @@ class Recorder(Node):
         if not self.done.done():
             self.done.set_result(reason)
 
+    def drain(self) -> int:
+        """Write what the subscriptions received but no callback has taken yet; returns how
+        many. Called at the stop, while the context is valid, so that what a publisher sent
+        just before (the force node, stopped first) is not left in the reader's queue."""
+        taken = 0
+        for sub in self.subscriptions:
+            sink = self._sinks.get(sub.topic_name)
+            if sink is None:
+                continue
+            with sub.handle:
+                while (msg := sub.handle.take_message(sub.msg_type, sub.raw)) is not None:
+                    sink.write(*msg)
+                    taken += 1
+        return taken
+
     def finish(self) -> Path:
         """Register message-less topics and close the file; idempotent. Returns its path."""
         if self._finished:
@@ -466,7 +482,11 @@ def main(args: Sequence[str] | None = None) -> int:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(opts.fifo_priority))
         except (OSError, AttributeError) as err:
             print(f"recorder: SCHED_FIFO not allowed ({err}); normal priority", file=sys.stderr)
-    rclpy.init(args=argv[:1] + ros)
+    # SIGINT/SIGTERM raise KeyboardInterrupt in the main thread (its spins are bounded)
+    # instead of rclpy's handler shutting the context down: drain() still needs it.
+    rclpy.init(args=argv[:1] + ros, signal_handler_options=SignalHandlerOptions.NO)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     node: Recorder | None = None
     rc = 0
     try:
@@ -497,9 +517,14 @@ def main(args: Sequence[str] | None = None) -> int:
         signal.signal(signal.SIGINT, signal.SIG_IGN)
         signal.signal(signal.SIGTERM, signal.SIG_IGN)
         if node is not None:
+            drained = node.drain() if node.context.ok() else 0
             path = node.finish()
             counts = node.writer.message_counts
-            print(f"recorder: wrote {sum(counts.values())} messages to {path}", flush=True)
+            print(
+                f"recorder: wrote {sum(counts.values())} messages to {path} "
+                f"({drained} taken at the stop)",
+                flush=True,
+            )
             node.destroy_node()
         rclpy.try_shutdown()
     return rc

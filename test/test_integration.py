@@ -210,6 +210,33 @@ def test_force_node_refuses_a_bad_configuration(ros_domain, tmp_path, args, reas
     assert reason in proc.log()
 
 
+def test_force_node_runs_on_its_defaults_and_sigint_stops_it_at_once(ros_domain, tmp_path):
+    """No parameters at all (`ros2 run cdpr_control force_node`): the default inline loop
+    holds f_min without states, and SIGINT ends it cleanly within a second."""
+    force = NodeProcess("force_node", [], ros_domain, tmp_path)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = Node("itest_defaults", context=ctx)
+    try:
+        got: list[WinchSetpoint] = []
+        node.create_subscription(
+            WinchSetpoint, topics.SETPOINT.name, got.append, topics.SETPOINT.qos
+        )
+        deadline = time.monotonic() + 20.0
+        while len(got) < 200:
+            assert time.monotonic() < deadline and force.running(), force.log()[-2000:]
+            _spin_for(node, 0.05)
+        assert all(m.method == WinchSetpoint.METHOD_SAFE_HOLD for m in got)
+        assert all(np.all(np.asarray(m.forces) == 5.0) for m in got)  # the robot's f_min
+        t0 = time.monotonic()
+        assert force.stop() == 0, force.log()[-2000:]
+        assert time.monotonic() - t0 < 1.5
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+        force.stop()
+
+
 def test_stale_state_holds_minimum_tensions_and_reports_it(ros_domain, tmp_path):
     """States stop arriving: within stale_timeout the node holds f_min and says so."""
     args = ["--ros-args", "--params-file", str(PARAMS), "-p", "stale_timeout:=0.05"]
