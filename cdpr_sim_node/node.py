@@ -412,6 +412,7 @@ class SimNode(Node):
         self._answered = threading.Event()  # lockstep: a setpoint for the latest state came
         self._awaited_stamp_ns = 0
         self._lockstep_misses = 0
+        self._lockstep_waits = 0  # steps whose answer was not in by their deadline
         self.failed = False  # the stepping thread died: main() exits 1
         self.gave_up = False  # hold_timeout: main() exits 3
         self._stop = threading.Event()
@@ -608,6 +609,7 @@ class SimNode(Node):
                         # Only a wait that blocks pauses wall time: re-anchoring after every
                         # step adds each wake-up's lateness to the period (0.85-0.9x real
                         # time; with the compiled I/O until 0.3.2, which took answers here).
+                        self._lockstep_waits += 1
                         if not self._wait_answer(p.lockstep_timeout):
                             self._lockstep_misses += 1
                         anchor, anchor_step = time.monotonic_ns(), self.step
@@ -697,6 +699,7 @@ class SimNode(Node):
             "steps": float(self.step),
             "reanchors": float(self._reanchors),
             "lockstep_misses": float(self._lockstep_misses),
+            "lockstep_waits": float(self._lockstep_waits),
         }
         if late.size:
             stats |= {
@@ -794,12 +797,14 @@ def main(args: list[str] | None = None) -> int:
             stats = node.timing_stats()
             node.get_logger().info(
                 "stopped after {:.0f} steps; wake-up lateness p50 {:.0f} us, p99 {:.0f} us, "
-                "max {:.0f} us, {:.0f} re-anchors, {:.0f} lockstep timeouts".format(
+                "max {:.0f} us, {:.0f} re-anchors, {:.0f} lockstep waits, {:.0f} lockstep "
+                "timeouts".format(
                     stats["steps"],
                     stats.get("late_p50", 0.0) * 1e6,
                     stats.get("late_p99", 0.0) * 1e6,
                     stats.get("late_max", 0.0) * 1e6,
                     stats.get("reanchors", 0.0),
+                    stats.get("lockstep_waits", 0.0),
                     stats.get("lockstep_misses", 0.0),
                 )
             )

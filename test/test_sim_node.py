@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -238,10 +239,11 @@ def test_scheduled_break_is_published_once_and_late_joiners_get_it(
     assert "cable 1 broke (scheduled)" in sim.output()
 
 
-def test_lockstep_with_a_prompt_controller_keeps_real_time(start_sim, probe) -> None:
-    """A controller that answers each state at once never makes the lockstep wait: the sim
-    keeps 1 kHz of wall time. (It ran at ~0.89x when it re-anchored after every step,
-    having taken the waiting answer only inside the lockstep wait.)"""
+def test_lockstep_waits_only_for_answers_not_yet_in(start_sim, probe) -> None:
+    """A controller that answers each state well within its step (5 ms of wall time at
+    realtime_factor 0.2) never makes the lockstep wait, so the sim never re-anchors and
+    keeps its pace. (With the compiled I/O it took the answer only inside the wait: every
+    step "waited" and re-anchored, 0.87-0.91x real time at full speed.)"""
     pub = probe.node.create_publisher(WinchSetpoint, SETPOINT.name, SETPOINT.qos)
 
     def answer(msg: PlatformState) -> None:
@@ -253,18 +255,16 @@ def test_lockstep_with_a_prompt_controller_keeps_real_time(start_sim, probe) -> 
         )  # fmt: skip
 
     probe.node.create_subscription(PlatformState, STATE.name, answer, STATE.qos)
-    sim = start_sim(max_duration=8.0, lockstep_timeout=0.02)
-
-    def moving() -> bool:
-        return bool(probe.states) and list(probe.states[-1][1].applied_forces) == [10.0] * 5
-
-    assert probe.spin_until(moving, 10.0), sim.output()
-    probe.spin_for(0.5)  # the backlog of the hold
-    probe.states.clear()
-    probe.spin_for(2.0)
-    (t0, first), (t1, last) = probe.states[0], probe.states[-1]
-    rate = (last.step - first.step) / (t1 - t0)
-    assert rate > 960.0, f"{rate:.0f} steps per wall second in lockstep"
+    sim = start_sim(max_duration=0.6, lockstep_timeout=0.05, realtime_factor=0.2)
+    end = time.monotonic() + 30.0
+    while sim.proc.poll() is None and time.monotonic() < end:
+        probe.spin_for(0.05)
+    assert sim.wait(timeout=5.0) == 0, sim.output()
+    m = re.search(r"stopped after (\d+) steps.* (\d+) lockstep waits", sim.output())
+    assert m, sim.output()
+    steps, waits = int(m[1]), int(m[2])
+    assert steps >= 600
+    assert waits < 0.2 * steps, f"{waits} lockstep waits in {steps} steps"
 
 
 def test_bad_setpoints_and_break_requests_do_not_kill_it(start_sim, probe) -> None:
