@@ -111,10 +111,6 @@ def resolve_robot_file(value: str) -> Path:
     return path
 
 
-def _default_robot_file() -> str:
-    return str(resolve_robot_file(DEFAULT_ROBOT))
-
-
 # ------------------------------------------------------------------------- parameters
 
 
@@ -122,8 +118,9 @@ PARAMS: tuple[ParamSpec, ...] = (
     ParamSpec(
         "robot_file",
         "string",
-        _default_robot_file(),
-        "Robot YAML [path]: absolute, relative to cwd/share/repo, or a name in config/robots",
+        "",
+        "Robot YAML [path]: absolute, relative to cwd/share/repo, or a name in config/robots; "
+        "empty: the package's paper_r2_frame.yaml",
         unit="",
         read_only=True,
     ),
