@@ -32,7 +32,6 @@ import time
 from collections import deque
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -50,7 +49,7 @@ from std_msgs.msg import UInt16
 
 from cdpr_force_node import rt_io
 from cdpr_force_node.errors import CdprError, ConfigError
-from cdpr_force_node.robot import RobotModel, load_robot
+from cdpr_force_node.robot import RobotModel, load_robot, resolve_robot_file
 from cdpr_force_node.rt_io import SimIo
 from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
 from cdpr_tools.affinity import check_cpus, name_thread, pin_process
@@ -70,45 +69,9 @@ __all__ = ["PARAMS", "ParamSpec", "Params", "SimNode", "check_params", "main"]
 
 FloatArray = NDArray[np.float64]
 
-PACKAGE = "cdpr_control"
-DEFAULT_ROBOT = "config/robots/paper_r2_frame.yaml"
-_REPO_ROOT = Path(__file__).resolve().parents[1]
 _MAX_LAG_S = 0.05  # behind schedule by more than this: give up catching up, re-anchor
 _WARN_PERIOD_S = 1.0  # throttle of warnings about bad messages
 _RING_MASK = (1 << 16) - 1  # lateness ring buffer: last 65536 steps
-
-
-def _share_dir() -> Path | None:
-    try:
-        from ament_index_python.packages import (
-            PackageNotFoundError,
-            get_package_share_directory,
-        )
-    except ImportError:
-        return None
-    try:
-        return Path(get_package_share_directory(PACKAGE))
-    except PackageNotFoundError:
-        return None
-
-
-def resolve_robot_file(value: str) -> Path:
-    """Path of a robot YAML: absolute, relative to the cwd, the package share dir or the repo.
-
-    A bare name such as ``ipanema1`` means ``config/robots/ipanema1.yaml``.
-    """
-    if not value:
-        value = DEFAULT_ROBOT
-    if "/" not in value and not value.endswith((".yaml", ".yml")):
-        value = f"config/robots/{value}.yaml"
-    path = Path(value).expanduser()
-    if path.is_absolute():
-        return path
-    roots = [Path.cwd(), _share_dir(), _REPO_ROOT]
-    for root in roots:
-        if root is not None and (root / path).is_file():
-            return root / path
-    return path
 
 
 # ------------------------------------------------------------------------- parameters
