@@ -9,8 +9,9 @@ source timestamp carried in state_source_time; not filled by the rclpy thread/ti
 the same latency as the recorder sees it (its receive time of the setpoint minus that of
 the state: adds the recorder's own queueing, and is negative when the recorder got the
 setpoint first; "reversed" is how often), messages lost (gaps in the step/cycle
-counters) and, from the force node's /diagnostics, the worst 1 s window's wake-up past a
-deadline (the OS did not run the loop; the C wait only), GIL wait after it and DDS write.
+counters), from the force node's /diagnostics, the worst 1 s window's wake-up past a
+deadline (the OS did not run the loop; the C wait only), GIL wait after it and DDS write,
+and the sim's pace (simulated time per wall time; 0.89 until the 0.3.2 lockstep fix).
 Goal on 2 cores: >= 1995 Hz, p99 <= 600 us, late <= 0.2 %, latency p99 <= 400 us.
 
 Run: .venv/bin/python bench/loop.py [--seconds 30] [--repeat 2] [--candidates inline ...]
@@ -112,6 +113,7 @@ def analyse(bag: Path) -> dict[str, float]:
     reader = BagReader(bag)
     state_rx: dict[int, int] = {}  # state stamp -> the recorder's receive time
     steps: list[int] = []
+    sim_t: list[tuple[int, int]] = []  # (state stamp = simulated time, receive time) [ns]
     # state stamp -> (cycle, setpoint stamp, compute time, recorder receive, source time)
     first: dict[int, tuple[int, int, float, int, int]] = {}
     stamps, all_cycles = [], []
@@ -125,8 +127,10 @@ def analyse(bag: Path) -> dict[str, float]:
             continue
         if m.topic == topics.STATE.name:
             s = deserialize_message(m.data, PlatformState)
-            state_rx[s.header.stamp.sec * 10**9 + s.header.stamp.nanosec] = m.log_time_ns
+            stamp = s.header.stamp.sec * 10**9 + s.header.stamp.nanosec
+            state_rx[stamp] = m.log_time_ns
             steps.append(s.step)
+            sim_t.append((stamp, m.log_time_ns))
             continue
         sp = deserialize_message(m.data, WinchSetpoint)
         all_cycles.append(sp.cycle)
@@ -162,6 +166,9 @@ def analyse(bag: Path) -> dict[str, float]:
         "lost_setpoints": int(np.sum(np.diff(all_cycles) - 1)),
         "lost_states": int(np.sum(np.diff(steps) - 1)),
         "setpoints": len(stamps),
+        # the sim's pace: simulated time per wall time over the recorded states (1.0 = real
+        # time; the lockstep slows it only when the controller answers late)
+        "sim_rtf": (sim_t[-1][0] - sim_t[0][0]) / max(sim_t[-1][1] - sim_t[0][1], 1),
         # the force node's /diagnostics, worst 1 s window [ms]: its C wait past the deadline
         # (the OS did not run the loop), its GIL wait after it, the longest DDS write pair
         "wake_late_ms": float(worst["max_wake_late_s"] * 1e3),
@@ -184,9 +191,9 @@ def main() -> None:
     print(
         "| loop | rate Hz | period p50/p99/max us | late % | compute us | latency p50/p99 us "
         "| at the recorder p50/p99 us (reversed %) | lost setpoints/states "
-        "| worst wake-up late / GIL wait / write ms |"
+        "| worst wake-up late / GIL wait / write ms | sim pace |"
     )
-    print("|---|---|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|---|---|")
     with tempfile.TemporaryDirectory() as tmp:
         out = args.keep or Path(tmp)
         for name in [c for c in args.candidates for _ in range(args.repeat)]:
@@ -197,7 +204,8 @@ def main() -> None:
                 f"{r['e2e_p50_us']:.0f} / {r['e2e_p99_us']:.0f} | "
                 f"{r['lat_p50_us']:.0f} / {r['lat_p99_us']:.0f} ({r['rec_reversed_pct']:.1f}) | "
                 f"{r['lost_setpoints']} / {r['lost_states']} | "
-                f"{r['wake_late_ms']:.2f} / {r['gil_wait_ms']:.2f} / {r['publish_ms']:.2f} |",
+                f"{r['wake_late_ms']:.2f} / {r['gil_wait_ms']:.2f} / {r['publish_ms']:.2f} | "
+                f"{r['sim_rtf']:.3f} |",
                 flush=True,
             )
 

@@ -81,6 +81,8 @@ def test_periods_count_every_setpoint_and_the_gaps(tmp_path: Path) -> None:
     assert r["lost_setpoints"] == 1 and r["lost_states"] == 0
     assert r["p50_us"] == pytest.approx(500.0)
     assert r["max_us"] == pytest.approx(1000.0)  # the dropped cycle's hole
+    # 1999 ms simulated; received from 200 us after the first state to 50 us after the last
+    assert r["sim_rtf"] == pytest.approx(1999.0 / (1999.0 - 0.15))
     assert r["late_pct"] == pytest.approx(100.0 / (2 * STATES - 2))
     span_s = ((STATES - 1) * 1000 + SECOND_US - FIRST_US) * 1e-6
     assert r["rate_hz"] == pytest.approx((2 * STATES - 2) / span_s)
