@@ -171,8 +171,8 @@ def min_norm_qp_r1(AT: np.ndarray, w: np.ndarray, lo: np.ndarray, hi: np.ndarray
     return f0 + float(np.clip(0.0, lam_lo, lam_hi)) * h
 
 
-def min_norm_qp(AT: np.ndarray, w: np.ndarray, lo: np.ndarray, hi: np.ndarray):
-    """min ||f||^2 s.t. A^T f = -w, lo <= f <= hi with OSQP at tight tolerance + polishing
+def min_norm_qp(AT: np.ndarray, w: np.ndarray, lo: np.ndarray, hi: np.ndarray, eps=1e-11):
+    """min ||f||^2 s.t. A^T f = -w, lo <= f <= hi with OSQP at tolerance ``eps`` + polishing
     (None when OSQP finds the problem primal infeasible)."""
     AT = np.asarray(AT, float)
     m = AT.shape[1]
@@ -188,8 +188,8 @@ def min_norm_qp(AT: np.ndarray, w: np.ndarray, lo: np.ndarray, hi: np.ndarray):
         lower,
         upper,
         verbose=False,
-        eps_abs=1e-11,
-        eps_rel=1e-11,
+        eps_abs=eps,
+        eps_rel=eps,
         max_iter=200000,
         polishing=True,
     )

@@ -110,9 +110,12 @@ def test_puncture_force_norm_is_never_below_the_min_norm_qp(pr):
     f = puncture(pr.AT, pr.w, pr.lo, pr.hi)
     if f is None:
         return
-    qp = min_norm_qp(pr.AT, pr.w, pr.lo, pr.hi)
+    try:
+        qp, rel = min_norm_qp(pr.AT, pr.w, pr.lo, pr.hi), 1e-7
+    except NotConverged:  # OSQP at 1e-11 sometimes runs out of iterations: a looser reference
+        qp, rel = min_norm_qp(pr.AT, pr.w, pr.lo, pr.hi, eps=1e-8), 1e-5
     assert qp is not None
-    assert np.linalg.norm(f) >= np.linalg.norm(qp) * (1 - 1e-7)
+    assert np.linalg.norm(f) >= np.linalg.norm(qp) * (1 - rel)
 
 
 def test_puncture_with_fewer_cables_than_dof_returns_none_for_unreachable_wrench():
