@@ -717,7 +717,7 @@ def main(args: list[str] | None = None) -> int:
         else:
             node.start()
             # EventsExecutor.spin() of the Jazzy 7.1.5 wheel runs no callbacks; spin_once does.
-            while rclpy.ok(context=node.context) and not node.failed:
+            while rclpy.ok(context=node.context):  # a dying loop shuts it down
                 executor.spin_once(timeout_sec=0.1)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass

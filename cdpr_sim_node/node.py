@@ -373,8 +373,7 @@ class SimNode(Node):
         self._awaited_stamp_ns = 0
         self._lockstep_misses = 0
         self._lockstep_waits = 0  # steps whose answer was not in by their deadline
-        self.failed = False  # the stepping thread died: main() exits 1
-        self.gave_up = False  # hold_timeout: main() exits 3
+        self.exit_code = 0  # for main(): 1 the stepping thread died, 3 hold_timeout
         self._stop = threading.Event()
         self._lateness = np.zeros(_RING_MASK + 1)  # ring buffer of wake-up lateness [s]
         self._reanchors = 0
@@ -555,7 +554,7 @@ class SimNode(Node):
                     and self.latest_command is None
                     and self.step * dt >= p.hold_timeout
                 ):
-                    self.gave_up = True
+                    self.exit_code = 3
                     self.get_logger().error(f"no controller setpoint after {p.hold_timeout} s")
                     break
                 deadline = anchor + round((self.step - anchor_step) * dt_ns / rtf)
@@ -574,7 +573,7 @@ class SimNode(Node):
                             self._lockstep_misses += 1
                         anchor, anchor_step = time.monotonic_ns(), self.step
         except Exception as err:  # a bug: report it and let main() exit non-zero
-            self.failed = True
+            self.exit_code = 1
             self.get_logger().fatal(f"stepping thread died at step {self.step}: {err!r}")
             raise
         finally:
@@ -722,10 +721,6 @@ def _make_executor() -> Callable[[], Any]:
     return EventsExecutor
 
 
-def _interrupt(signum: int, frame: Any) -> None:
-    raise KeyboardInterrupt
-
-
 def main(args: list[str] | None = None) -> int:
     """Entry point ``sim_node``: runs until max_duration, SIGINT/SIGTERM or external shutdown.
 
@@ -733,8 +728,8 @@ def main(args: list[str] | None = None) -> int:
     off), so the context is still valid for the final log line and destroy_node.
     """
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    signal.signal(signal.SIGINT, _interrupt)
-    signal.signal(signal.SIGTERM, _interrupt)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGTERM, signal.default_int_handler)
     node: SimNode | None = None
     code = 0
     try:
@@ -768,7 +763,7 @@ def main(args: list[str] | None = None) -> int:
                     stats.get("lockstep_misses", 0.0),
                 )
             )
-            code = code or (1 if node.failed else 3 if node.gave_up else 0)
+            code = code or node.exit_code
             node.destroy_node()
         rclpy.try_shutdown()
     return code

@@ -11,6 +11,8 @@ import math
 import os
 import signal
 import time
+from collections.abc import Iterator
+from contextlib import contextmanager
 
 import numpy as np
 import pytest
@@ -129,6 +131,21 @@ def test_a_recorder_the_os_stalls_for_0_4_s_loses_nothing(ros_domain, tmp_path):
     _assert_no_gaps(steps, cycles)
 
 
+@contextmanager
+def _probe(name: str) -> Iterator[tuple[Node, list[WinchSetpoint]]]:
+    """A test node in a context of its own, collecting the force node's setpoints."""
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx)
+    node = Node(name, context=ctx)
+    got: list[WinchSetpoint] = []
+    node.create_subscription(WinchSetpoint, topics.SETPOINT.name, got.append, topics.SETPOINT.qos)
+    try:
+        yield node, got
+    finally:
+        node.destroy_node()
+        rclpy.shutdown(context=ctx)
+
+
 def _spin_for(node: Node, seconds: float) -> None:
     executor = SingleThreadedExecutor(context=node.context)
     executor.add_node(node)
@@ -142,54 +159,48 @@ def test_bad_messages_and_parameters_are_answered_and_nodes_keep_running(ros_dom
     args = ["--ros-args", "--params-file", str(PARAMS), "-p", "max_duration:=0.0"]
     force = NodeProcess("force_node", args, ros_domain, tmp_path)
     sim = NodeProcess("sim_node", args, ros_domain, tmp_path)
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    node = Node("itest_probe", context=ctx)
     try:
-        got: list[WinchSetpoint] = []
-        node.create_subscription(
-            WinchSetpoint, topics.SETPOINT.name, got.append, topics.SETPOINT.qos
-        )
-        pub_state = node.create_publisher(PlatformState, topics.STATE.name, topics.STATE.qos)
-        pub_set = node.create_publisher(WinchSetpoint, topics.SETPOINT.name, topics.SETPOINT.qos)
-        pub_break = node.create_publisher(
-            CableBreak, topics.CABLE_BREAK.name, topics.CABLE_BREAK.qos
-        )
-        deadline = time.monotonic() + 30.0
-        while len(got) < 100 and time.monotonic() < deadline:
-            _spin_for(node, 0.05)
-        assert len(got) >= 100, force.log()[-2000:]
+        with _probe("itest_probe") as (node, got):
+            pub_state = node.create_publisher(PlatformState, topics.STATE.name, topics.STATE.qos)
+            pub_set = node.create_publisher(
+                WinchSetpoint, topics.SETPOINT.name, topics.SETPOINT.qos
+            )
+            pub_break = node.create_publisher(
+                CableBreak, topics.CABLE_BREAK.name, topics.CABLE_BREAK.qos
+            )
+            deadline = time.monotonic() + 30.0
+            while len(got) < 100 and time.monotonic() < deadline:
+                _spin_for(node, 0.05)
+            assert len(got) >= 100, force.log()[-2000:]
 
-        bad_state = PlatformState(dof=2, cable_intact=[True] * 5)
-        bad_state.pose.position.x = float("nan")
-        pub_state.publish(bad_state)
-        pub_set.publish(WinchSetpoint(forces=[1.0, 2.0]))  # wrong length for 5 cables
-        pub_set.publish(WinchSetpoint(forces=[float("nan")] * 5))
-        pub_break.publish(CableBreak(cable_index=99, reason="test: unknown cable"))
-        _spin_for(node, 0.5)
+            bad_state = PlatformState(dof=2, cable_intact=[True] * 5)
+            bad_state.pose.position.x = float("nan")
+            pub_state.publish(bad_state)
+            pub_set.publish(WinchSetpoint(forces=[1.0, 2.0]))  # wrong length for 5 cables
+            pub_set.publish(WinchSetpoint(forces=[float("nan")] * 5))
+            pub_break.publish(CableBreak(cable_index=99, reason="test: unknown cable"))
+            _spin_for(node, 0.5)
 
-        client = ParamClient(node, "/cdpr_force_node", timeout=10.0)
-        for name, value, expect in [
-            ("f_min", "200.0", "f_min"),  # above f_max = 150 N
-            ("p", "0.0", "p"),
-            ("p", "-3.0", "p"),
-            ("method", "magic", "method"),
-            ("goal_pose", "[0.5]", "goal_pose"),
-        ]:
-            ok, reason = client.set(name, parse_value(value))
-            assert not ok and expect in reason, (name, value, reason)
-        assert client.get(["f_min", "p"]) == {"f_min": 5.0, "p": 20.0}
-        ok, _ = client.set("p", parse_value("50.0"))
-        assert ok and client.get(["p"])["p"] == 50.0
+            client = ParamClient(node, "/cdpr_force_node", timeout=10.0)
+            for name, value, expect in [
+                ("f_min", "200.0", "f_min"),  # above f_max = 150 N
+                ("p", "0.0", "p"),
+                ("p", "-3.0", "p"),
+                ("method", "magic", "method"),
+                ("goal_pose", "[0.5]", "goal_pose"),
+            ]:
+                ok, reason = client.set(name, parse_value(value))
+                assert not ok and expect in reason, (name, value, reason)
+            assert client.get(["f_min", "p"]) == {"f_min": 5.0, "p": 20.0}
+            ok, _ = client.set("p", parse_value("50.0"))
+            assert ok and client.get(["p"])["p"] == 50.0
 
-        got.clear()
-        _spin_for(node, 1.0)
-        assert force.running() and sim.running()
-        assert len(got) > 100, "force node stopped publishing"
-        assert all(np.all(np.asarray(m.forces) <= 150.0) for m in got)
+            got.clear()
+            _spin_for(node, 1.0)
+            assert force.running() and sim.running()
+            assert len(got) > 100, "force node stopped publishing"
+            assert all(np.all(np.asarray(m.forces) <= 150.0) for m in got)
     finally:
-        node.destroy_node()
-        rclpy.shutdown(context=ctx)
         for p in (sim, force):
             p.stop()
 
@@ -214,26 +225,18 @@ def test_force_node_runs_on_its_defaults_and_sigint_stops_it_at_once(ros_domain,
     """No parameters at all (`ros2 run cdpr_control force_node`): the default inline loop
     holds f_min without states, and SIGINT ends it cleanly within a second."""
     force = NodeProcess("force_node", [], ros_domain, tmp_path)
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    node = Node("itest_defaults", context=ctx)
     try:
-        got: list[WinchSetpoint] = []
-        node.create_subscription(
-            WinchSetpoint, topics.SETPOINT.name, got.append, topics.SETPOINT.qos
-        )
-        deadline = time.monotonic() + 20.0
-        while len(got) < 200:
-            assert time.monotonic() < deadline and force.running(), force.log()[-2000:]
-            _spin_for(node, 0.05)
-        assert all(m.method == WinchSetpoint.METHOD_SAFE_HOLD for m in got)
-        assert all(np.all(np.asarray(m.forces) == 5.0) for m in got)  # the robot's f_min
-        t0 = time.monotonic()
-        assert force.stop() == 0, force.log()[-2000:]
-        assert time.monotonic() - t0 < 1.5
+        with _probe("itest_defaults") as (node, got):
+            deadline = time.monotonic() + 20.0
+            while len(got) < 200:
+                assert time.monotonic() < deadline and force.running(), force.log()[-2000:]
+                _spin_for(node, 0.05)
+            assert all(m.method == WinchSetpoint.METHOD_SAFE_HOLD for m in got)
+            assert all(np.all(np.asarray(m.forces) == 5.0) for m in got)  # the robot's f_min
+            t0 = time.monotonic()
+            assert force.stop() == 0, force.log()[-2000:]
+            assert time.monotonic() - t0 < 1.5
     finally:
-        node.destroy_node()
-        rclpy.shutdown(context=ctx)
         force.stop()
 
 
@@ -241,43 +244,35 @@ def test_stale_state_holds_minimum_tensions_and_reports_it(ros_domain, tmp_path)
     """States stop arriving: within stale_timeout the node holds f_min and says so."""
     args = ["--ros-args", "--params-file", str(PARAMS), "-p", "stale_timeout:=0.05"]
     force = NodeProcess("force_node", args, ros_domain, tmp_path)
-    ctx = rclpy.Context()
-    rclpy.init(context=ctx)
-    node = Node("itest_stale", context=ctx)
     try:
-        got: list[WinchSetpoint] = []
-        diags: list = []
-        node.create_subscription(
-            WinchSetpoint, topics.SETPOINT.name, got.append, topics.SETPOINT.qos
-        )
-        from diagnostic_msgs.msg import DiagnosticArray
+        with _probe("itest_stale") as (node, got):
+            diags: list = []
+            from diagnostic_msgs.msg import DiagnosticArray
 
-        node.create_subscription(
-            DiagnosticArray, topics.DIAGNOSTICS.name, diags.append, topics.DIAGNOSTICS.qos
-        )
-        pub = node.create_publisher(PlatformState, topics.STATE.name, topics.STATE.qos)
-        state = PlatformState(dof=2, cable_intact=[True] * 5)
-        state.pose.position.x, state.pose.position.y = 0.6, 0.6
-        deadline = time.monotonic() + 20.0
-        while not any(m.method == WinchSetpoint.METHOD_PUNCTURE for m in got):
-            assert time.monotonic() < deadline, force.log()[-2000:]
-            pub.publish(state)
-            _spin_for(node, 0.002)
-        got.clear()
-        _spin_for(node, 1.5)  # no more states
-        held = [m for m in got if m.method == WinchSetpoint.METHOD_SAFE_HOLD]
-        assert len(held) > 1000, len(held)
-        assert all(np.all(np.asarray(m.forces) == 5.0) for m in held)
-        assert got[-1].method == WinchSetpoint.METHOD_SAFE_HOLD
-        assert any("stale" in d.status[0].message for d in diags)
-        # the rescue YAML's loop waits in C: each report says how late it woke and how
-        # long it then waited for the GIL (no state: every wait runs to its deadline)
-        values = {kv.key: float(kv.value) for kv in diags[-1].status[0].values
-                  if kv.key in ("max_wake_late_s", "max_gil_wait_s")}  # fmt: skip
-        assert set(values) == {"max_wake_late_s", "max_gil_wait_s"}, diags[-1]
-        assert all(0.0 <= v < 1.0 for v in values.values()), values
-        assert force.running()
+            node.create_subscription(
+                DiagnosticArray, topics.DIAGNOSTICS.name, diags.append, topics.DIAGNOSTICS.qos
+            )
+            pub = node.create_publisher(PlatformState, topics.STATE.name, topics.STATE.qos)
+            state = PlatformState(dof=2, cable_intact=[True] * 5)
+            state.pose.position.x, state.pose.position.y = 0.6, 0.6
+            deadline = time.monotonic() + 20.0
+            while not any(m.method == WinchSetpoint.METHOD_PUNCTURE for m in got):
+                assert time.monotonic() < deadline, force.log()[-2000:]
+                pub.publish(state)
+                _spin_for(node, 0.002)
+            got.clear()
+            _spin_for(node, 1.5)  # no more states
+            held = [m for m in got if m.method == WinchSetpoint.METHOD_SAFE_HOLD]
+            assert len(held) > 1000, len(held)
+            assert all(np.all(np.asarray(m.forces) == 5.0) for m in held)
+            assert got[-1].method == WinchSetpoint.METHOD_SAFE_HOLD
+            assert any("stale" in d.status[0].message for d in diags)
+            # the rescue YAML's loop waits in C: each report says how late it woke and how
+            # long it then waited for the GIL (no state: every wait runs to its deadline)
+            values = {kv.key: float(kv.value) for kv in diags[-1].status[0].values
+                      if kv.key in ("max_wake_late_s", "max_gil_wait_s")}  # fmt: skip
+            assert set(values) == {"max_wake_late_s", "max_gil_wait_s"}, diags[-1]
+            assert all(0.0 <= v < 1.0 for v in values.values()), values
+            assert force.running()
     finally:
-        node.destroy_node()
-        rclpy.shutdown(context=ctx)
         force.stop()
