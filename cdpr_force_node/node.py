@@ -37,6 +37,7 @@ from cdpr_tools.affinity import (
     pin_thread,
     set_fifo,
 )
+from cdpr_tools.conditions import Condition
 from cdpr_tools.ros_params import check_value, declare_params
 
 from . import rt_io
@@ -170,6 +171,14 @@ class _Stats:
         self.c_wait = False
         self.max_wake_late = 0.0
         self.max_gil_wait = 0.0
+        # Freshness by content: states that came older than the newest one seen (never
+        # used), of those or of the rest the stale ones (beyond stale_timeout), and the
+        # largest source age (now - DDS source timestamp) of a state taken, per window.
+        self.older_states = 0
+        self.stale_states = 0
+        self.window_older = 0
+        self.window_stale = 0
+        self.max_state_age = 0.0
 
 
 class ForceNode(Node):
@@ -207,6 +216,11 @@ class ForceNode(Node):
         self._stale = True
         self._last_producer = Producer.SAFE_HOLD
         self._warn_t = 0.0
+        self._newest_ns = -(2**63)  # rclpy path: stamp of the newest state kept
+        log = self.get_logger()
+        self._stale_cond = Condition("stale state, holding f_min", log)
+        self._old_cond = Condition("old states dropped", log)
+        self._lag_cond = Condition("states lag behind", log)
 
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._post_set)
@@ -225,7 +239,7 @@ class ForceNode(Node):
         self._io_note = self._make_rt_io(values["rt_io"])
         if self._io is None:
             self._state_sub = self.create_subscription(
-                PlatformState, topics.STATE.name, self._on_state, topics.LATEST_QOS
+                PlatformState, topics.STATE.name, self._on_state, topics.REALTIME_QOS
             )
         self._take_in_tick = self._io is not None or values["loop_mode"] == "inline"
         self.create_subscription(
@@ -275,7 +289,7 @@ class ForceNode(Node):
         if not use:
             return note
         self._raw_state_sub = rt_io.executor_free_subscription(
-            self, PlatformState, topics.STATE.name, topics.LATEST_QOS
+            self, PlatformState, topics.STATE.name, topics.REALTIME_QOS
         )
         threaded = bool(self.get_parameter("publisher_thread").value)
         prio = int(self.get_parameter("fifo_priority").value)
@@ -283,7 +297,13 @@ class ForceNode(Node):
             self.robot, self._raw_state_sub, self.pub_setpoint, self.pub_effort,
             threaded=threaded, fifo_priority=max(prio - 1, 0),
         )  # fmt: skip
+        self._set_freshness(self.rt_params.stale_timeout)
         return "compiled" + (" (publisher thread)" if threaded else "")
+
+    def _set_freshness(self, stale_timeout: float) -> None:
+        if self._io is not None:
+            check = bool(self._values["source_time_check"])
+            self._io.set_freshness(stale_timeout, stale_timeout if check else 0.0)
 
     def start(self) -> None:
         if self._thread is not None:
@@ -357,10 +377,28 @@ class ForceNode(Node):
             self._warn(f"dropped platform state: {err}")
             return
         rx, source = time.monotonic(), 0
+        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        st, timeout = self._stats, self.rt_params.stale_timeout
+        if stamp_ns < self._newest_ns:  # a backlog must not displace a newer state
+            st.older_states += 1
+            st.window_older += 1
+            stale = (self._newest_ns - stamp_ns) * 1e-9 > timeout
+            st.stale_states += stale
+            st.window_stale += stale
+            return
         if info is not None:
             source = info["source_timestamp"]
+            now_ns = time.time_ns()
+            if source > 0:
+                age = (now_ns - source) * 1e-9
+                if age > timeout and self._values["source_time_check"]:
+                    st.stale_states += 1
+                    st.window_stale += 1
+                    return
+                st.max_state_age = max(st.max_state_age, age)
             if info["received_timestamp"] > 0:  # wall clock -> this process's monotonic clock
-                rx -= max(0.0, (time.time_ns() - info["received_timestamp"]) * 1e-9)
+                rx -= max(0.0, (now_ns - info["received_timestamp"]) * 1e-9)
+        self._newest_ns = stamp_ns
         stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
         self.latest_state = (x, xd, stamp, rx, tuple(msg.cable_intact), source)
 
@@ -496,6 +534,8 @@ class ForceNode(Node):
         snap = self._adopt(state)
         params, dist = snap.params, snap.distributor
         stale = state is None or (t0 - state[3]) > params.stale_timeout
+        if stale != self._stale:
+            self._on_stale_change(stale, state, t0)
         self._stale = stale
         cache = self._cache
         if stale:
@@ -511,6 +551,20 @@ class ForceNode(Node):
         self._publish(res, w, compute, state, snap)
         self._account(t0, compute, res.producer)
 
+    def _on_stale_change(self, stale: bool, state: tuple | None, t0: float) -> None:
+        """Log the start and end of a stale episode; while stale, the next valid state is
+        taken whatever its stamp (a restarted publisher's stamps go back).
+
+        # called from the 2 kHz tick, on a change only
+        """
+        if stale:
+            self._newest_ns = -(2**63)
+            if self._io is not None:
+                self._io.accept_any_stamp()
+        if state is None:
+            return  # no state yet: not an episode
+        self._stale_cond.update(stale, f"no fresh state for {t0 - state[3]:.3f} s")
+
     def _take_states(self) -> None:
         """Read the state subscription directly at the start of the cycle (read, update,
         write: the freshest state, whatever the executor's schedule): always with the
@@ -525,8 +579,16 @@ class ForceNode(Node):
             finally:
                 if self._io.state.rejected:
                     self._warn(f"dropped platform state: {self._io.rejection()}")
+            c, st = self._io.state, self._stats
+            if c.older or c.stale:
+                st.older_states += c.older
+                st.window_older += c.older
+                st.stale_states += c.stale
+                st.window_stale += c.stale
             if state is not None:
                 self.latest_state = state
+                if state[5] > 0:
+                    st.max_state_age = max(st.max_state_age, (time.time_ns() - state[5]) * 1e-9)
             return
         handle = self._state_sub.handle
         with handle:
@@ -540,6 +602,8 @@ class ForceNode(Node):
         """
         snap = self._pending  # one read: a newer post-set can only replace it, never be lost
         if snap is not self._active:
+            if snap.params.stale_timeout != self._active.params.stale_timeout:
+                self._set_freshness(snap.params.stale_timeout)
             self._active = snap
             self._cache = None
         if state is not None and state[4]:
@@ -608,8 +672,23 @@ class ForceNode(Node):
         mean_compute = st.compute_sum / max(st.window_cycles, 1)
         status = DiagnosticStatus(name="cdpr_force_node: control loop", hardware_id=self.robot.name)
         target = self.rt_params.control_rate
+        timeout = self.rt_params.stale_timeout
+        old = self._old_cond.update(
+            st.window_older + st.window_stale > 0,
+            f"{st.window_older} states older than the newest one seen, {st.window_stale} "
+            f"stale (> stale_timeout {timeout * 1e3:.0f} ms) dropped in {span:.1f} s",
+        )
+        lag = self._lag_cond.update(
+            st.max_state_age > 0.5 * timeout,
+            f"a state was {st.max_state_age * 1e3:.1f} ms old when taken "
+            f"(stale_timeout {timeout * 1e3:.0f} ms)",
+        )
         if self._stale:
             status.level, status.message = DiagnosticStatus.WARN, "stale state: holding f_min"
+        elif old or lag:
+            status.level = DiagnosticStatus.WARN
+            conds = (self._old_cond, self._lag_cond)
+            status.message = "; ".join(c.detail for c in conds if c.active)
         elif rate < 0.95 * target:
             status.level, status.message = DiagnosticStatus.WARN, f"rate {rate:.0f} Hz < target"
         else:
@@ -630,6 +709,9 @@ class ForceNode(Node):
                 value=f"{self._io.take_max_publish() if self._io else 0.0:.6f}",
             ),
             KeyValue(key="stale_state", value=str(self._stale).lower()),
+            KeyValue(key="older_states", value=str(st.older_states)),
+            KeyValue(key="stale_states", value=str(st.stale_states)),
+            KeyValue(key="max_state_age_s", value=f"{st.max_state_age:.6f}"),
             KeyValue(key="broken_cables", value=str(sorted(self._broken))),
         ]
         if st.c_wait:
@@ -641,7 +723,8 @@ class ForceNode(Node):
         arr.header.stamp = self.get_clock().now().to_msg()
         self.pub_diag.publish(arr)
         st.window_start, st.window_cycles, st.compute_sum, st.max_period = now, 0, 0.0, 0.0
-        st.max_wake_late = st.max_gil_wait = 0.0
+        st.max_wake_late = st.max_gil_wait = st.max_state_age = 0.0
+        st.window_older = st.window_stale = 0
 
 
 _STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)

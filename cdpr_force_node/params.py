@@ -191,8 +191,14 @@ def _spec():  # built lazily so the maths package does not import rclpy at impor
           unit="1/N^2", low=0.0, high=1.0e9, low_open=True),
         S("qp_D2", "double", 1.0e-3, "slack QP weight D2 on the deviation from the box centre",
           unit="1/N^2", low=0.0, high=1.0e9, low_open=True),
-        S("stale_timeout", "double", 0.05, "no state for this long: hold f_min and report "
-          "stale", unit="s", low=0.0, high=10.0, low_open=True),
+        S("stale_timeout", "double", 0.05, "no fresh state for this long (by arrival): hold "
+          "f_min and report stale; a state stamped more than this behind the newest one seen "
+          "is dropped as stale (older ones never replace a newer one)", unit="s", low=0.0,
+          high=10.0, low_open=True),
+        S("source_time_check", "bool", True, "also drop as stale a state that left its "
+          "publisher (DDS source timestamp) more than stale_timeout before it is taken, by "
+          "this host's wall clock: a backlog cannot look fresh; false where the publisher's "
+          "clock is not synchronised with this host's", read_only=True),
     )  # fmt: skip
 
 

@@ -65,6 +65,12 @@ class _State(ctypes.Structure):
         ("error", _i32),
         ("error_dof", _i32),
         ("error_cables", _i32),
+        ("max_lag_ns", _i64),
+        ("max_source_age_ns", _i64),
+        ("newest_ns", _i64),
+        ("older", _i32),
+        ("stale", _i32),
+        ("kept", _i32),
     ]
 
 
@@ -96,8 +102,11 @@ class _Command(ctypes.Structure):
     _fields_ = [
         ("forces", _d * MAX_CABLES),
         ("state_stamp_ns", _i64),
+        ("min_stamp_ns", _i64),
         ("taken", _i32),
         ("rejected", _i32),
+        ("older", _i32),
+        ("stale", _i32),
         ("error", _i32),
         ("error_size", _i32),
         ("method", ctypes.c_uint8),
@@ -114,6 +123,8 @@ class _Platform(ctypes.Structure):
         ("applied", _vp),
         ("stamp_ns", _i64),
         ("step", ctypes.c_uint64),
+        ("command_age", _d),
+        ("drive_state", ctypes.c_uint8),
     ]
 
 
@@ -314,6 +325,21 @@ class RtIo(_Io):
         self._sp.method_name = b""
         self._sp_ref = ctypes.byref(self._sp)
         self._names: dict[str, bytes] = {}
+        self.set_freshness(0.05, 0.0)
+        self.accept_any_stamp()
+
+    def set_freshness(self, max_lag: float, max_source_age: float) -> None:
+        """Judge states by content: keep none older than the kept one, count those more
+        than ``max_lag`` [s] older as stale, and (``max_source_age`` > 0 [s]) drop as stale
+        any that left its publisher longer ago than that (DDS source timestamp against this
+        host's wall clock: for synchronised clocks)."""
+        self.state.max_lag_ns = round(max_lag * 1e9)
+        self.state.max_source_age_ns = round(max_source_age * 1e9)
+
+    def accept_any_stamp(self) -> None:
+        """Let the next valid state in whatever its stamp (a restarted publisher whose
+        stamps went back: called once the kept state has gone stale by arrival)."""
+        self.state.newest_ns = -(2**63)
 
     watch_states = _Io.watch
     wait_state = _Io.wait
@@ -343,7 +369,7 @@ class RtIo(_Io):
         if code:
             raise self._fail(code, "take PlatformState")
         st = self.state
-        if st.taken == st.rejected:
+        if not st.kept:
             return None
         rx = time.monotonic()
         if st.received_ns > 0:  # wall clock -> this process's monotonic clock
@@ -437,9 +463,12 @@ class SimIo(_Io):
         }
 
     def take_setpoints(self) -> NDArray[np.float64] | None:
-        """Take every waiting setpoint: the newest valid one's forces [N] (a copy), or
-        None. ``command`` has its method, state stamp and the counts; :meth:`rejection`
-        says why setpoints were dropped.
+        """Take every waiting setpoint: the forces [N] (a copy) of the valid one that
+        answers the newest state, if it answers a state no older than the one kept before,
+        else None. Set ``command.min_stamp_ns`` first: answers to states stamped before
+        it are dropped as ``stale``. ``command`` has its method, state stamp and the counts
+        (``older``: answers to older states than the kept one's); :meth:`rejection` says
+        why setpoints were dropped.
 
         # called from the 1 kHz stepping thread
         """
@@ -447,7 +476,7 @@ class SimIo(_Io):
         if code:
             raise self._fail(code, "take WinchSetpoint")
         c = self.command
-        return None if c.taken == c.rejected else self._forces.copy()
+        return None if c.taken == c.rejected + c.older + c.stale else self._forces.copy()
 
     def rejection(self) -> str:
         """Why the last rejected setpoint was rejected (the sim's own wording)."""
@@ -462,10 +491,13 @@ class SimIo(_Io):
         step: int,
         intact: NDArray[np.bool_],
         applied: NDArray[np.float64],
+        command_age: float,
+        drive_state: int,
         **arrays: Any,
     ) -> None:
         """Publish one PlatformState; ``arrays``: r, q, v, omega, a, omega_dot, rpy,
-        rpy_rate (the values of cdpr_sim_node.node.fill_state_msg).
+        rpy_rate (the values of cdpr_sim_node.node.fill_state_msg); command_age [s] and
+        drive_state as in PlatformState.msg.
 
         # called from the 1 kHz stepping thread
         """
@@ -475,6 +507,8 @@ class SimIo(_Io):
         self._applied[:] = applied
         self._platform.stamp_ns = stamp_ns
         self._platform.step = step
+        self._platform.command_age = command_age
+        self._platform.drive_state = drive_state
         code = self._lib.cdpr_io_publish_state(self._io, self._pub, self._platform_ref)
         if code:
             raise self._fail(code, "publish PlatformState")

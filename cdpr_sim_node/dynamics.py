@@ -50,6 +50,7 @@ __all__ = [
     "SimState",
     "accelerations",
     "angular_kinematics",
+    "braked_step",
     "break_cable",
     "effective_forces",
     "euler_cromer_step",
@@ -208,6 +209,23 @@ def break_cable(state: SimState, index: int) -> SimState:
     forces = state.applied_forces.copy()
     forces[index] = 0.0
     return replace(state, intact=intact, applied_forces=forces)
+
+
+def braked_step(state: SimState, dt: float) -> SimState:
+    """One step with the drums locked (a drive's holding brake): the cable lengths are
+    frozen, so the platform, held by its taut cables, stays where it is. Modelled
+    kinematically: same pose, zero rate and acceleration; applied_forces keeps the last
+    forces (the brake's reaction forces are not modelled).
+
+    >>> from cdpr_force_node.robot import robot_from_dict
+    >>> rob = robot_from_dict(dict(name="sq", dof=2, base_anchors=[[0, 0], [1, 0], [1, 1],
+    ...     [0, 1]], f_min=1, f_max=10, mass=1))
+    >>> s = braked_step(initial_state(rob, [0.4, 0.5], [1.0, 0.0]), 0.001)
+    >>> s.x, s.x_dot, round(s.t, 6)
+    (array([0.4, 0.5]), array([0., 0.]), 0.001)
+    """
+    zero = np.zeros_like(state.x_dot)
+    return replace(state, x_dot=zero, x_ddot=zero.copy(), t=state.t + dt)
 
 
 def angular_kinematics(robot: RobotModel, state: SimState) -> tuple[FloatArray, FloatArray]:

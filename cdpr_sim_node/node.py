@@ -36,6 +36,7 @@ from typing import Any
 
 import numpy as np
 import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from numpy.typing import NDArray
 from rcl_interfaces.msg import (
     SetParametersResult,
@@ -53,12 +54,21 @@ from cdpr_force_node.robot import RobotModel, load_robot, resolve_robot_file
 from cdpr_force_node.rt_io import SimIo
 from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
 from cdpr_tools.affinity import check_cpus, name_thread, pin_process
+from cdpr_tools.conditions import Condition
 from cdpr_tools.ros_params import ParamSpec, check_value
-from cdpr_tools.topics import CABLE_BREAK, LATEST_QOS, REQUEST_BREAK, SETPOINT, STATE
+from cdpr_tools.topics import (
+    CABLE_BREAK,
+    DIAGNOSTICS,
+    REALTIME_QOS,
+    REQUEST_BREAK,
+    SETPOINT,
+    STATE,
+)
 
 from .dynamics import (
     SimState,
     angular_kinematics,
+    braked_step,
     break_cable,
     euler_cromer_step,
     initial_state,
@@ -69,8 +79,11 @@ __all__ = ["PARAMS", "ParamSpec", "Params", "SimNode", "check_params", "main"]
 
 FloatArray = NDArray[np.float64]
 
+FAULT_REACTIONS = ("brake", "min_tension", "hold_last")
 _MAX_LAG_S = 0.05  # behind schedule by more than this: give up catching up, re-anchor
+_LOCKSTEP_WARN = 3  # lockstep timeouts per status period that count as repeated
 _WARN_PERIOD_S = 1.0  # throttle of warnings about bad messages
+_STATUS_PERIOD_S = 1.0  # /diagnostics
 _RING_MASK = (1 << 16) - 1  # lateness ring buffer: last 65536 steps
 
 
@@ -206,6 +219,41 @@ PARAMS: tuple[ParamSpec, ...] = (
         read_only=True,
     ),
     ParamSpec(
+        "max_command_age",
+        "double",
+        0.02,
+        "A setpoint is applied only while the state it was computed from is at most this "
+        "much simulated time older than the state the step starts from; older ones are "
+        "counted as stale and never applied, and a held setpoint that ages beyond it trips "
+        "the drive watchdog [s]",
+        unit="",
+        low=0.0,
+        high=10.0,
+        low_open=True,
+    ),
+    ParamSpec(
+        "command_timeout",
+        "double",
+        0.025,
+        "Drive watchdog: no fresh setpoint for this long (wall clock, stretched by "
+        "1/realtime_factor below real time) -> fault_reaction until fresh setpoints return; "
+        "a lockstep wait ends at this deadline [s]",
+        unit="",
+        low=0.0,
+        high=10.0,
+        low_open=True,
+    ),
+    ParamSpec(
+        "fault_reaction",
+        "string",
+        "brake",
+        "What the drives do when the watchdog trips: 'brake' (drums locked, cable lengths "
+        "frozen: the platform is held where it is), 'min_tension' (f_min on the intact "
+        "cables), 'hold_last' (keep applying the last setpoint) [-]",
+        unit="",
+        choices=FAULT_REACTIONS,
+    ),
+    ParamSpec(
         "fifo_priority",
         "int",
         0,
@@ -266,6 +314,9 @@ class Params:
     hold_until_first_setpoint: bool
     wait_for_subscribers: int
     lockstep_timeout: float
+    max_command_age: float
+    command_timeout: float
+    fault_reaction: str
     fifo_priority: int
     cpu_affinity: tuple[int, ...] | None
     rt_io: str
@@ -364,7 +415,19 @@ class SimNode(Node):
         x0 = np.array(p.initial_pose) if p.initial_pose else default_pose(robot)
         v0 = np.array(p.initial_velocity) if p.initial_velocity else None
         self.latest_state: SimState = initial_state(robot, x0, v0)
-        self.latest_command: FloatArray | None = None  # written by the setpoint callback
+        # The setpoint the drives hold: (forces [N], stamp of the state it answers [ns]);
+        # one tuple, so the stepping thread never sees forces and stamp of two setpoints.
+        self._command: tuple[FloatArray, int] | None = None
+        self._fresh_at = 0.0  # time.monotonic() when the last fresh setpoint came
+        self._applied_age = -1.0  # [s] of the setpoint applied in the last step; -1: none
+        self._drive_state = PlatformState.DRIVE_WAITING
+        self._stale_setpoints = 0  # computed from states older than max_command_age
+        self._older_setpoints = 0  # answers to older states than the held one's
+        self._window = {"stale": 0, "misses": 0, "max_age": 0.0, "t": time.monotonic()}
+        log = self.get_logger()
+        self._fault = Condition("drive watchdog tripped", log, "error")
+        self._stale_cond = Condition("stale setpoints", log)
+        self._miss_cond = Condition("repeated lockstep timeouts", log)
         self._break_requests: deque[tuple[int, str]] = deque()
         self._break_fired = False
         self.step = 0
@@ -380,12 +443,14 @@ class SimNode(Node):
         self._state_msg = self._new_state_msg()
         self._pub_state = self.create_publisher(PlatformState, STATE.name, STATE.qos)
         self._pub_break = self.create_publisher(CableBreak, CABLE_BREAK.name, CABLE_BREAK.qos)
+        self._pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS.name, DIAGNOSTICS.qos)
+        self.create_timer(_STATUS_PERIOD_S, self._publish_status)
         self._io: SimIo | None = None
         self._raw_setpoint_sub = None
         self._warned: dict[str, float] = {}
         self.io_note = self._make_rt_io(p.rt_io)
         if self._io is None:
-            self.create_subscription(WinchSetpoint, SETPOINT.name, self._on_setpoint, LATEST_QOS)
+            self.create_subscription(WinchSetpoint, SETPOINT.name, self._on_setpoint, REALTIME_QOS)
         self.create_subscription(
             UInt16, REQUEST_BREAK.name, self._on_request_break, REQUEST_BREAK.qos
         )
@@ -410,7 +475,7 @@ class SimNode(Node):
         if not use:
             return note
         self._raw_setpoint_sub = rt_io.executor_free_subscription(
-            self, WinchSetpoint, SETPOINT.name, LATEST_QOS
+            self, WinchSetpoint, SETPOINT.name, REALTIME_QOS
         )
         self._io = SimIo(self.robot, self._raw_setpoint_sub, self._pub_state)
         self._io.set_frame_id(self.rt_params.frame_id)
@@ -458,10 +523,13 @@ class SimNode(Node):
     def _take_setpoints(self) -> None:
         """The compiled twin of _on_setpoint: the newest valid setpoint, taken in the
         stepping thread. # called from the 1 kHz stepping thread"""
-        f = self._io.take_setpoints()
         c = self._io.command
+        c.min_stamp_ns = self._awaited_stamp_ns - round(self.rt_params.max_command_age * 1e9)
+        f = self._io.take_setpoints()
         if c.rejected:
             self._reject(self._io.rejection())
+        self._older_setpoints += c.older
+        self._stale_setpoints += c.stale
         if f is not None:
             self._accept(f, c.method, c.state_stamp_ns, bool(c.negative))
 
@@ -472,17 +540,28 @@ class SimNode(Node):
             self.get_logger().warning(f"setpoint rejected: {why}; keeping the previous command")
 
     def _accept(self, f: FloatArray, method: int, state_stamp_ns: int, negative: bool) -> None:
+        """Hold a setpoint if it is fresh by content: computed from a state at most
+        max_command_age older than the latest published one, and no older than the held
+        one's. Only fresh setpoints feed the drive watchdog and answer the lockstep."""
         if negative:
             self.get_logger().warning(
                 "setpoint has negative forces: applied as 0 N (cables cannot push)",
                 throttle_duration_sec=_WARN_PERIOD_S,
             )
-        if self.latest_command is None and (
+        if self._command is None and (
             method == WinchSetpoint.METHOD_SAFE_HOLD
             or self._pub_state.get_subscription_count() < self.rt_params.wait_for_subscribers
         ):
             return  # controller without state yet, or a listener not matched: keep holding
-        self.latest_command = f
+        if (self._awaited_stamp_ns - state_stamp_ns) * 1e-9 > self.rt_params.max_command_age:
+            self._stale_setpoints += 1  # a backlog's answer to a long-gone state
+            return
+        held = self._command
+        if held is not None and state_stamp_ns < held[1]:
+            self._older_setpoints += 1
+            return
+        self._command = (f, state_stamp_ns)
+        self._fresh_at = time.monotonic()
         # Lockstep: the answer to the latest state is in; the stepping thread may go on.
         if state_stamp_ns >= self._awaited_stamp_ns:
             self._answered.set()
@@ -549,11 +628,8 @@ class SimNode(Node):
                     self._publish_state(stamp0 + self.step * dt_ns)
                 if p.max_duration > 0.0 and self.latest_state.t >= p.max_duration - 0.5 * dt:
                     break
-                if (
-                    p.hold_timeout > 0.0
-                    and self.latest_command is None
-                    and self.step * dt >= p.hold_timeout
-                ):
+                held = self._command is not None
+                if p.hold_timeout > 0.0 and not held and self.step * dt >= p.hold_timeout:
                     self.exit_code = 3
                     self.get_logger().error(f"no controller setpoint after {p.hold_timeout} s")
                     break
@@ -561,7 +637,9 @@ class SimNode(Node):
                 remaining = deadline - time.monotonic_ns()
                 if remaining > 0:
                     time.sleep(remaining * 1e-9)
-                if p.lockstep_timeout > 0.0 and self.latest_command is not None:
+                # In a fault reaction the sim runs on at real time: waiting for a controller
+                # that is gone would only slow the world down (0.05x in the 0.3.2 issue).
+                if p.lockstep_timeout > 0.0 and held and not self._fault.active:
                     if self._io is not None and not self._answered.is_set():
                         self._take_setpoints()  # an answer already here is no wait
                     if not self._answered.is_set():
@@ -569,7 +647,8 @@ class SimNode(Node):
                         # step adds each wake-up's lateness to the period (0.85-0.9x real
                         # time; with the compiled I/O until 0.3.2, which took answers here).
                         self._lockstep_waits += 1
-                        if not self._wait_answer(p.lockstep_timeout):
+                        watchdog = self._watchdog_deadline(p) - time.monotonic()
+                        if not self._wait_answer(min(p.lockstep_timeout, max(watchdog, 0.0))):
                             self._lockstep_misses += 1
                         anchor, anchor_step = time.monotonic_ns(), self.step
         except Exception as err:  # a bug: report it and let main() exit non-zero
@@ -589,6 +668,42 @@ class SimNode(Node):
                 self._take_setpoints()
         return self._answered.is_set()
 
+    def _watchdog_deadline(self, p: Params) -> float:
+        """time.monotonic() by which a fresh setpoint must come (below real time the
+        controller's answers come 1/realtime_factor further apart)."""
+        return self._fresh_at + p.command_timeout / min(p.realtime_factor, 1.0)
+
+    def _drive_command(self, p: Params, stamp_ns: int) -> FloatArray | None:
+        """The forces the drives apply in the step from the state stamped ``stamp_ns``, or
+        None to brake; sets the drive state and the applied setpoint's age.
+
+        # called from the 1 kHz stepping thread
+        """
+        held = self._command
+        if held is None:
+            self._applied_age, self._drive_state = -1.0, PlatformState.DRIVE_WAITING
+            return None if p.hold_until_first_setpoint else self.robot.f_min
+        age = (stamp_ns - held[1]) * 1e-9
+        late = time.monotonic() - self._watchdog_deadline(p)
+        tripped = age > p.max_command_age or late > 0.0
+        if tripped != self._fault.active:  # the text only on a change (1 kHz path)
+            self._fault.update(
+                tripped,
+                f"'{p.fault_reaction}' applied; the held setpoint answers a state "
+                f"{age * 1e3:.1f} ms old (max_command_age {p.max_command_age * 1e3:.0f} ms), "
+                f"the last fresh one came {(late + p.command_timeout) * 1e3:.1f} ms ago "
+                f"(command_timeout {p.command_timeout * 1e3:.0f} ms)",
+            )
+        if not tripped:
+            self._applied_age, self._drive_state = age, PlatformState.DRIVE_ACTIVE
+            self._window["max_age"] = max(self._window["max_age"], age)
+            return held[0]
+        self._drive_state = PlatformState.DRIVE_FAULT
+        self._applied_age = age if p.fault_reaction == "hold_last" else -1.0
+        if p.fault_reaction == "hold_last":
+            return held[0]
+        return self.robot.f_min if p.fault_reaction == "min_tension" else None
+
     def _step_once(self, p: Params, dt: float, stamp_ns: int) -> None:
         """One integration step with breaks applied first (called from the 1 kHz thread)."""
         state = self.latest_state
@@ -596,12 +711,11 @@ class SimNode(Node):
             index, reason = self._break_requests.popleft()
             state = self._break(state, index, reason, stamp_ns)
         state = self._scheduled_break(p, state, dt, stamp_ns)
-        command = self.latest_command
+        command = self._drive_command(p, stamp_ns)
         if command is None:
-            if p.hold_until_first_setpoint:
-                self.latest_state = state
-                return
-            command = self.robot.f_min
+            # Held before the first setpoint (motion time stands still), or braked.
+            self.latest_state = state if self._command is None else braked_step(state, dt)
+            return
         try:
             self.latest_state = euler_cromer_step(self.robot, state, command, dt)
         except CdprError as err:
@@ -642,14 +756,64 @@ class SimNode(Node):
         """Fill the preallocated message from latest_state and publish (1 kHz thread)."""
         self._answered.clear()
         self._awaited_stamp_ns = stamp_ns
+        age, drive = self._applied_age, self._drive_state
         if self._io is not None:
             self._io.publish_state(
                 stamp_ns, self.step, self.latest_state.intact, self.latest_state.applied_forces,
-                **state_fields(self.robot, self.latest_state),
+                age, drive, **state_fields(self.robot, self.latest_state),
             )  # fmt: skip
             return
-        fill_state_msg(self._state_msg, self.robot, self.latest_state, self.step, stamp_ns)
+        fill_state_msg(
+            self._state_msg, self.robot, self.latest_state, self.step, stamp_ns, age, drive
+        )
         self._pub_state.publish(self._state_msg)
+
+    def _publish_status(self) -> None:
+        """The drives' status on /diagnostics (recorded with the run): ERROR in a fault
+        reaction, WARN for stale setpoints or repeated lockstep timeouts in the last period.
+        Each condition is logged when it starts and when it ends."""
+        now, win, p = time.monotonic(), self._window, self.rt_params
+        span = max(now - win["t"], 1e-9)
+        stale = self._stale_setpoints - win["stale"]
+        misses = self._lockstep_misses - win["misses"]
+        self._stale_cond.update(
+            stale > 0,
+            f"{stale} setpoints in {span:.1f} s were computed from states more than "
+            f"max_command_age {p.max_command_age * 1e3:.0f} ms old: not applied",
+        )
+        self._miss_cond.update(
+            misses > _LOCKSTEP_WARN * span / _STATUS_PERIOD_S,
+            f"{misses} lockstep timeouts in {span:.1f} s (no answer within "
+            f"{p.lockstep_timeout * 1e3:.0f} ms)",
+        )
+        status = DiagnosticStatus(name="cdpr_sim_node: drives", hardware_id=self.robot.name)
+        if self._fault.active:
+            status.level = DiagnosticStatus.ERROR
+            status.message = (
+                f"{self._fault.what} {now - self._fault.since:.1f} s ago: {self._fault.detail}"
+            )
+        elif self._stale_cond.active or self._miss_cond.active:
+            status.level = DiagnosticStatus.WARN
+            status.message = "; ".join(
+                c.detail for c in (self._stale_cond, self._miss_cond) if c.active
+            )
+        else:
+            status.level = DiagnosticStatus.OK
+            status.message = "waiting for the first setpoint" if self._command is None else "ok"
+        status.values = [
+            KeyValue(key="drive_state", value=_DRIVE_STATES[self._drive_state]),
+            KeyValue(key="max_command_age_s", value=f"{win['max_age']:.6f}"),
+            KeyValue(key="stale_setpoints", value=str(self._stale_setpoints)),
+            KeyValue(key="older_setpoints", value=str(self._older_setpoints)),
+            KeyValue(key="lockstep_waits", value=str(self._lockstep_waits)),
+            KeyValue(key="lockstep_timeouts", value=str(self._lockstep_misses)),
+            KeyValue(key="watchdog_faults", value=str(self._fault.episodes)),
+            KeyValue(key="steps", value=str(self.step)),
+        ]
+        win.update(stale=self._stale_setpoints, misses=self._lockstep_misses, max_age=0.0, t=now)
+        arr = DiagnosticArray(status=[status])
+        arr.header.stamp = self.get_clock().now().to_msg()
+        self._pub_diag.publish(arr)
 
     def timing_stats(self) -> dict[str, float]:
         """Lateness of the step wake-ups behind their deadlines, last 65536 steps [s]."""
@@ -659,6 +823,9 @@ class SimNode(Node):
             "reanchors": float(self._reanchors),
             "lockstep_misses": float(self._lockstep_misses),
             "lockstep_waits": float(self._lockstep_waits),
+            "stale_setpoints": float(self._stale_setpoints),
+            "older_setpoints": float(self._older_setpoints),
+            "watchdog_faults": float(self._fault.episodes),
         }
         if late.size:
             stats |= {
@@ -686,10 +853,24 @@ def state_fields(robot: RobotModel, state: SimState) -> dict[str, Any]:
     )  # fmt: skip
 
 
+_DRIVE_STATES = {
+    PlatformState.DRIVE_WAITING: "waiting",
+    PlatformState.DRIVE_ACTIVE: "active",
+    PlatformState.DRIVE_FAULT: "fault",
+}
+
+
 def fill_state_msg(
-    msg: PlatformState, robot: RobotModel, state: SimState, step: int, stamp_ns: int
+    msg: PlatformState,
+    robot: RobotModel,
+    state: SimState,
+    step: int,
+    stamp_ns: int,
+    command_age: float = -1.0,
+    drive_state: int = PlatformState.DRIVE_WAITING,
 ) -> None:
-    """Write ``state`` into a PlatformState (the fields of state_fields)."""
+    """Write ``state`` into a PlatformState (the fields of state_fields, and the drive
+    side: the applied setpoint's age [s], -1 for none, and the DRIVE_* state)."""
     msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
     f = state_fields(robot, state)
     _set_xyz(msg.pose.position, f["r"])
@@ -704,6 +885,8 @@ def fill_state_msg(
     msg.cable_intact = state.intact.tolist()
     msg.applied_forces = array.array("d", state.applied_forces.tobytes())
     msg.step = step
+    msg.command_age = float(command_age)
+    msg.drive_state = int(drive_state)
 
 
 def _set_xyz(vec: Any, values: Any) -> None:
@@ -753,7 +936,8 @@ def main(args: list[str] | None = None) -> int:
             node.get_logger().info(
                 "stopped after {:.0f} steps; wake-up lateness p50 {:.0f} us, p99 {:.0f} us, "
                 "max {:.0f} us, {:.0f} re-anchors, {:.0f} lockstep waits, {:.0f} lockstep "
-                "timeouts".format(
+                "timeouts, {:.0f} stale setpoints, {:.0f} out of order, {:.0f} watchdog "
+                "faults".format(
                     stats["steps"],
                     stats.get("late_p50", 0.0) * 1e6,
                     stats.get("late_p99", 0.0) * 1e6,
@@ -761,6 +945,9 @@ def main(args: list[str] | None = None) -> int:
                     stats.get("reanchors", 0.0),
                     stats.get("lockstep_waits", 0.0),
                     stats.get("lockstep_misses", 0.0),
+                    stats["stale_setpoints"],
+                    stats["older_setpoints"],
+                    stats["watchdog_faults"],
                 )
             )
             code = code or node.exit_code

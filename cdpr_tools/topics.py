@@ -20,8 +20,8 @@ __all__ = [
     "EFFORT_COMMANDS",
     "FAST_STREAM_QOS",
     "LATCHED_QOS",
-    "LATEST_QOS",
     "PARAMETER_EVENTS",
+    "REALTIME_QOS",
     "REQUEST_BREAK",
     "SETPOINT",
     "STATE",
@@ -50,10 +50,20 @@ STREAM_QOS = _reliable(500)
 # gave a latency p50 of 103-130 instead of 77-95 us and 23-36 instead of 21-23 us per cycle
 # (6 runs; the cause is not traced).
 FAST_STREAM_QOS = _reliable(2000)
-# The real-time consumers of a stream (the force node's states, the sim's setpoints) take
-# every waiting message and keep the newest: a short history bounds their catch-up after a
-# stall of their own.
-LATEST_QOS = _reliable(16)
+# The real-time readers of a stream (the force node's states, the sim's setpoints) want the
+# newest sample and nothing else: best effort, keep last 16. They match the reliable writers,
+# but the writers' history never repairs them, so no stall (theirs, a recorder's, a slow
+# `ros2 topic echo`'s) can feed them a backlog of old samples; a lost sample is replaced by
+# the next one, 0.5-1 ms later. 16, not 1: a burst of stray old samples arriving after a fresh one
+# must not push it out (the take keeps the newest by stamp, not by arrival). Until 0.3.2 a
+# reliable reader (16 deep) of the 2000-deep setpoint writer could be fed setpoints ~1 s old
+# for minutes (a limit cycle). The readers still judge freshness by content (stamps).
+REALTIME_QOS = QoSProfile(
+    history=HistoryPolicy.KEEP_LAST,
+    depth=16,
+    reliability=ReliabilityPolicy.BEST_EFFORT,
+    durability=DurabilityPolicy.VOLATILE,
+)
 # Events a late joiner must still see (cable breaks).
 LATCHED_QOS = _reliable(16, DurabilityPolicy.TRANSIENT_LOCAL)
 

@@ -101,9 +101,12 @@ def _robot(dof: int):
     )  # fmt: skip
 
 
+_STAMPS = itertools.count(1_000_000)  # rising: the take keeps no state older than its newest
+
+
 def _state(robot_dof: int, m: int, rng: np.random.Generator, **bad) -> PlatformState:
     msg = PlatformState(dof=robot_dof)
-    msg.header.stamp.sec, msg.header.stamp.nanosec = int(rng.integers(1, 2**31)), 123456789
+    msg.header.stamp.sec, msg.header.stamp.nanosec = next(_STAMPS), 123456789
     p, v = msg.pose.position, msg.twist.linear
     p.x, p.y, p.z = rng.normal(size=3)
     v.x, v.y, v.z = rng.normal(size=3)
@@ -177,6 +180,61 @@ def test_take_keeps_the_newest_of_several(rig):
     assert (io.state.taken, io.state.rejected) == (5, 1)
     np.testing.assert_array_equal(state[0], [msgs[-1].pose.position.x, msgs[-1].pose.position.y])
     assert io.take_states() is None and io.state.taken == 0
+
+
+def _stamped(msg: PlatformState, ns: int) -> PlatformState:
+    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(ns, 1_000_000_000)
+    return msg
+
+
+def test_take_judges_states_by_their_stamps_not_their_arrival(rig):
+    """A backlog (older stamps arriving after a newer state) never displaces the newest
+    state; older ones are counted, and stale beyond max_lag. After accept_any_stamp (the
+    node calls it once it has gone stale) a state whose stamps went back is taken."""
+    robot = _robot(2)
+    io = rig.make_io(robot)
+    io.set_freshness(0.05, 0.0)
+    rng = np.random.default_rng(7)
+    t = 1_800_000_000 * 10**9
+    newest = _stamped(_state(2, robot.m, rng), t)
+    rig.pub_state.publish(newest)
+    _take(rig, io)
+    backlog = [_stamped(_state(2, robot.m, rng), t - k * 10**6) for k in (100, 60, 30, 1)]
+    for msg in backlog:  # 100, 60, 30 and 1 ms older than the newest
+        rig.pub_state.publish(msg)
+    time.sleep(0.2)
+    assert io.take_states() is None
+    assert (io.state.taken, io.state.older, io.state.stale) == (4, 4, 2)
+    newer = _stamped(_state(2, robot.m, rng), t + 10**6)
+    rig.pub_state.publish(newer)
+    state = _take(rig, io)
+    np.testing.assert_array_equal(state[0], [newer.pose.position.x, newer.pose.position.y])
+    io.accept_any_stamp()
+    restarted = _stamped(_state(2, robot.m, rng), t - 10 * 10**9)
+    rig.pub_state.publish(restarted)
+    assert _take(rig, io)[2] == (restarted.header.stamp.sec, restarted.header.stamp.nanosec)
+
+
+def _take(rig, io) -> tuple:
+    got: list = []
+    assert rig.spin_until(lambda: got.append(io.take_states()) or got[-1] is not None)
+    return got[-1]
+
+
+def test_take_drops_states_that_left_their_publisher_too_long_ago(rig):
+    """The source-time check: a state taken more than max_source_age after its DDS source
+    timestamp is stale, whatever its header stamp (a backlog looks fresh by arrival)."""
+    robot = _robot(2)
+    io = rig.make_io(robot)
+    io.set_freshness(0.05, 0.05)
+    rng = np.random.default_rng(8)
+    rig.pub_state.publish(_state(2, robot.m, rng))
+    time.sleep(0.15)  # it waits in the reader: older than 50 ms when taken
+    assert io.take_states() is None and (io.state.taken, io.state.stale) == (1, 1)
+    io.set_freshness(0.05, 0.5)
+    rig.pub_state.publish(_state(2, robot.m, rng))
+    time.sleep(0.15)
+    assert io.take_states() is not None and io.state.stale == 0
 
 
 def _result(rng, m: int, n: int, producer: Producer) -> DistributionResult:

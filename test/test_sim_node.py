@@ -270,14 +270,17 @@ def test_lockstep_waits_only_for_answers_not_yet_in(start_sim, probe) -> None:
 def test_bad_setpoints_and_break_requests_do_not_kill_it(start_sim, probe) -> None:
     breaks: list[CableBreak] = []
     probe.subscribe_breaks(breaks)
-    sim = start_sim(max_duration=8.0, initial_pose="[0.35, 0.8]")
+    # One setpoint, then none: the drive watchdog trips and keeps applying it (hold_last).
+    sim = start_sim(max_duration=8.0, initial_pose="[0.35, 0.8]", fault_reaction="hold_last")
     pub = probe.node.create_publisher(WinchSetpoint, SETPOINT.name, SETPOINT.qos)
     req = probe.node.create_publisher(UInt16, REQUEST_BREAK.name, REQUEST_BREAK.qos)
     assert probe.spin_until(lambda: len(probe.states) > 0, 10.0), sim.output()
     assert probe.spin_until(lambda: pub.get_subscription_count() > 0, 5.0)
 
     def send(forces: list[float]) -> None:
-        pub.publish(WinchSetpoint(forces=forces, cable_active=[True] * len(forces)))
+        probe.spin_for(0.01)  # answer a state just published: fresh by content
+        stamp = probe.states[-1][1].header.stamp
+        pub.publish(WinchSetpoint(state_stamp=stamp, forces=forces, cable_active=[True] * 5))
         probe.spin_for(0.15)
 
     send([10.0, 10.0, 10.0])  # wrong length

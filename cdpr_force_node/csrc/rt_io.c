@@ -54,6 +54,12 @@ enum {
   CDPR_IO_STATE_NOT_FINITE = 4,  /* NaN or Inf in the pose or its rate */
 };
 
+static int64_t wall_ns(void) {
+  struct timespec t;
+  clock_gettime(CLOCK_REALTIME, &t);
+  return (int64_t)t.tv_sec * 1000000000 + t.tv_nsec;
+}
+
 /* The latest valid state in the robot's pose coordinates: the C twin of
  * node.pose_from_state plus the fields the loop keeps (cdpr_force_node/rt_io.py). */
 typedef struct {
@@ -70,6 +76,16 @@ typedef struct {
   int32_t error;
   int32_t error_dof; /* dof and cable count of the last rejected state */
   int32_t error_cables;
+  /* Freshness by content (set by the caller, kept across calls): a state is kept only if
+   * its stamp is not older than the kept one's (older: counted in `older`, and in `stale`
+   * when more than max_lag_ns older), and, when max_source_age_ns > 0, only if it left its
+   * publisher (DDS source timestamp) at most that long before this take (`stale`). */
+  int64_t max_lag_ns;
+  int64_t max_source_age_ns;
+  int64_t newest_ns; /* stamp of the kept state [ns]; INT64_MIN: accept any stamp */
+  int32_t older;     /* taken states older than the kept one, by the last call */
+  int32_t stale;     /* of those or of the rest: beyond max_lag_ns or max_source_age_ns */
+  int32_t kept;      /* taken states that became the kept one, by the last call */
 } cdpr_state_t;
 
 /* One setpoint as the loop hands it over; the arrays have m (forces, active) or
@@ -96,7 +112,10 @@ typedef struct {
 typedef struct {
   double forces[CDPR_IO_MAX_CABLES]; /* [N] */
   int64_t state_stamp_ns;            /* the state it answers [ns since epoch] */
+  int64_t min_stamp_ns; /* set by the caller: answers to states stamped before this are stale */
   int32_t taken, rejected;
+  int32_t older; /* valid ones computed from an older state than the kept one's (not kept) */
+  int32_t stale; /* valid ones answering a state stamped before min_stamp_ns (not kept) */
   int32_t error;      /* CDPR_IO_COMMAND_*: why the last rejected one was rejected */
   int32_t error_size; /* its number of forces */
   uint8_t method;
@@ -113,6 +132,8 @@ typedef struct {
   const double *applied;                                   /* m [N] */
   int64_t stamp_ns;
   uint64_t step;
+  double command_age; /* [s]; -1: none applied */
+  uint8_t drive_state;
 } cdpr_platform_t;
 
 /* A setpoint copied out of the loop's buffers, waiting for the publisher thread. */
@@ -289,6 +310,10 @@ static int32_t failed(cdpr_io_t *io, rcl_ret_t ret) {
   return (int32_t)ret;
 }
 
+static int64_t stamp_of(const builtin_interfaces__msg__Time *t) {
+  return (int64_t)t->sec * 1000000000 + t->nanosec;
+}
+
 /* The pose coordinates of node.pose_from_state: planar (x, y), planar with yaw
  * (x, y, rpy[2]) or spatial (x, y, z, rpy). */
 static int32_t decode(const cdpr_io_t *io, const cdpr_msgs__msg__PlatformState *s, cdpr_state_t *o) {
@@ -321,16 +346,19 @@ static int32_t decode(const cdpr_io_t *io, const cdpr_msgs__msg__PlatformState *
   memcpy(o->xd, xd, sizeof xd);
   o->stamp_sec = s->header.stamp.sec;
   o->stamp_nanosec = s->header.stamp.nanosec;
+  o->newest_ns = stamp_of(&s->header.stamp);
   o->n_intact = (int32_t)m;
   for (size_t i = 0; i < m; ++i) o->intact[i] = s->cable_intact.data[i] ? 1 : 0;
   return CDPR_IO_STATE_OK;
 }
 
-/* Take every waiting PlatformState (read, update, write: the newest valid one ends up
- * in `out`, older ones are superseded). Returns the rcl code of a failed take, else 0;
- * out->taken / out->rejected / out->error say what came. */
+/* Take every waiting PlatformState (read, update, write: the valid one with the newest
+ * stamp ends up in `out`; see cdpr_state_t for what is dropped as older or stale).
+ * Returns the rcl code of a failed take, else 0; out->taken / rejected / older / stale /
+ * error say what came. */
 int32_t cdpr_io_take_states(cdpr_io_t *io, const rcl_subscription_t *sub, cdpr_state_t *out) {
-  out->taken = out->rejected = 0;
+  out->taken = out->rejected = out->older = out->stale = out->kept = 0;
+  int64_t now = 0;
   if (io->watched) /* what arrived so far is taken now: no wake-up for it */
     while (sem_trywait(&io->arrival) == 0) {
     }
@@ -340,6 +368,20 @@ int32_t cdpr_io_take_states(cdpr_io_t *io, const rcl_subscription_t *sub, cdpr_s
     if (ret == RCL_RET_SUBSCRIPTION_TAKE_FAILED) return 0;
     if (ret != RCL_RET_OK) return failed(io, ret);
     out->taken++;
+    /* A backlog (a reader repaired late, a replay) must not displace a newer state. */
+    const int64_t stamp = stamp_of(&io->state.header.stamp);
+    if (stamp < out->newest_ns) {
+      out->older++;
+      if (out->newest_ns - stamp > out->max_lag_ns) out->stale++;
+      continue;
+    }
+    if (out->max_source_age_ns > 0 && info.source_timestamp > 0) {
+      if (now == 0) now = wall_ns();
+      if (now - info.source_timestamp > out->max_source_age_ns) {
+        out->stale++;
+        continue;
+      }
+    }
     int32_t err = decode(io, &io->state, out);
     if (err != CDPR_IO_STATE_OK) {
       out->rejected++;
@@ -350,6 +392,7 @@ int32_t cdpr_io_take_states(cdpr_io_t *io, const rcl_subscription_t *sub, cdpr_s
     }
     out->source_ns = info.source_timestamp;
     out->received_ns = info.received_timestamp;
+    out->kept++;
   }
 }
 
@@ -473,11 +516,13 @@ int32_t cdpr_io_set_frame_id(cdpr_io_t *io, const char *frame_id) {
 
 /* ---- the simulator's side ------------------------------------------------------------ */
 
-/* Take every waiting WinchSetpoint; the newest valid one ends up in `out` (read, update,
- * write, as the force node's take). Returns 0 or the rcl code of a failed take. */
+/* Take every waiting WinchSetpoint; of the valid ones, the one answering the newest state
+ * (state_stamp) ends up in `out`; answers to states stamped before out->min_stamp_ns are
+ * counted in out->stale, answers to older states than the kept one in out->older, and
+ * both dropped. Returns 0 or the rcl code of a failed take. */
 int32_t cdpr_io_take_setpoints(cdpr_io_t *io, const rcl_subscription_t *sub,
                                cdpr_command_t *out) {
-  out->taken = out->rejected = 0;
+  out->taken = out->rejected = out->older = out->stale = 0;
   if (io->watched)
     while (sem_trywait(&io->arrival) == 0) {
     }
@@ -498,13 +543,23 @@ int32_t cdpr_io_take_setpoints(cdpr_io_t *io, const rcl_subscription_t *sub,
       out->error_size = (int32_t)n;
       continue;
     }
+    /* The newest answer wins, whatever order a backlog delivers them in. */
+    const int64_t answers = stamp_of(&c->state_stamp);
+    if (answers < out->min_stamp_ns) {
+      out->stale++;
+      continue;
+    }
+    if (answers < out->state_stamp_ns) {
+      out->older++;
+      continue;
+    }
     out->negative = 0;
     for (size_t i = 0; i < n; ++i) {
       out->forces[i] = c->forces.data[i];
       if (c->forces.data[i] < 0.0) out->negative = 1;
     }
     out->method = c->method;
-    out->state_stamp_ns = (int64_t)c->state_stamp.sec * 1000000000 + c->state_stamp.nanosec;
+    out->state_stamp_ns = answers;
   }
 }
 
@@ -531,6 +586,8 @@ int32_t cdpr_io_publish_state(cdpr_io_t *io, const rcl_publisher_t *pub,
   for (int32_t i = 0; i < io->m; ++i) s->cable_intact.data[i] = in->intact[i] != 0;
   memcpy(s->applied_forces.data, in->applied, (size_t)io->m * sizeof(double));
   s->step = in->step;
+  s->command_age = in->command_age;
+  s->drive_state = in->drive_state;
   rcl_ret_t ret = rcl_publish(pub, s, NULL);
   return ret == RCL_RET_OK ? 0 : failed(io, ret);
 }

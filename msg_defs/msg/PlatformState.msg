@@ -13,3 +13,10 @@ uint8 dof                       # degrees of freedom n of the model: 2, 3 or 6 [
 bool[] cable_intact             # one entry per cable: false once that cable has broken
 float64[] applied_forces        # cable forces the simulator applied in this step [N]
 uint64 step                     # integration step counter [-]
+
+# The drive side (what the simulated winch drives did in this step):
+float64 command_age             # simulated time between the state the applied setpoint was computed from and the state this step started from [s]; 0 in lockstep; -1: no setpoint applied (hold or fault reaction)
+uint8 DRIVE_WAITING=0           # before the first setpoint: platform held, or hanging in f_min
+uint8 DRIVE_ACTIVE=1            # applying a fresh controller setpoint
+uint8 DRIVE_FAULT=2             # drive watchdog tripped: no fresh setpoint for command_timeout; fault_reaction applied
+uint8 drive_state               # one of DRIVE_* [-]
