@@ -1,5 +1,5 @@
-"""The shipped params YAML files are valid for their nodes, and the README documents every
-parameter of the spec tables (the one source of the declarations)."""
+"""The shipped params YAML files are valid for their nodes, and docs/parameters.md documents
+every parameter of the spec tables (the one source of the declarations)."""
 
 from __future__ import annotations
 
@@ -37,13 +37,13 @@ def test_params_file_is_valid_for_both_nodes(path: Path) -> None:
     assert check_params(sim, robot) is None
 
 
-def test_readme_documents_every_parameter_as_declared() -> None:
-    """Each parameter's README row is the one its spec makes (type, default, unit, range,
-    description): a changed description or range cannot leave the README behind."""
-    readme = (ROOT / "README.md").read_text().splitlines()
+def test_parameters_doc_documents_every_parameter_as_declared() -> None:
+    """Each parameter's row in docs/parameters.md is the one its spec makes (type, default,
+    unit, range, description): a changed description or range cannot leave the doc behind."""
+    doc = (ROOT / "docs" / "parameters.md").read_text().splitlines()
     for specs in (FORCE_PARAMS(), SIM_PARAMS):
         for spec, row in zip(specs, markdown_table(specs).splitlines()[2:], strict=True):
-            assert row in readme, f"README row of {spec.name} differs from: {row}"
+            assert row in doc, f"docs/parameters.md row of {spec.name} differs from: {row}"
 
 
 def test_a_bad_params_file_is_caught() -> None:
