@@ -2,7 +2,7 @@
 # loses its top-left cable; the platform starts outside the post-break workspace and is
 # guided to the goal. Standard --ros-args --params-file format.
 # Real-time settings for a 2-CPU machine (this VM): the force loop owns CPU 1 and spins 80 %
-# of it, everything else shares CPU 0 (README, "The 2 kHz loop across processes"). On other
+# of it, everything else shares CPU 0 (docs/performance.md, docs/architecture.md). On other
 # machines adapt the cpu_affinity lists; a missing CPU only warns.
 cdpr_sim_node:
   ros__parameters:
