@@ -51,6 +51,8 @@ from .rt_io import RtIo, RtIoError
 __all__ = ["ForceNode", "PhaseLock", "check_values", "main", "pose_from_state"]
 
 _METHOD_NAMES = {p: p.name.lower() for p in Producer}
+# What the setpoint carries as its state when it answers none (state_stamp 0, source 0).
+_NO_STATE = (None, None, (0, 0), 0.0, (), 0)
 
 
 def pose_from_state(msg: PlatformState, robot: RobotModel) -> tuple[np.ndarray, np.ndarray]:
@@ -107,6 +109,7 @@ _CALLBACK_MARGIN = 150e-6
 # A cycle this close to its deadline starts at once: a sleep would wake 50-100 us late.
 _EARLY_START = 20e-6
 _DIAG_PERIOD = 1.0  # s, /diagnostics
+_REANCHOR_S = 1.0  # s without a state: take the next one whatever its stamp
 
 
 class PhaseLock:
@@ -217,6 +220,7 @@ class ForceNode(Node):
         self._last_producer = Producer.SAFE_HOLD
         self._warn_t = 0.0
         self._newest_ns = -(2**63)  # rclpy path: stamp of the newest state kept
+        self._reanchored = False  # in this stale episode, stamps may go back again
         log = self.get_logger()
         self._stale_cond = Condition("stale state, holding f_min", log)
         self._old_cond = Condition("old states dropped", log)
@@ -536,6 +540,8 @@ class ForceNode(Node):
         stale = state is None or (t0 - state[3]) > params.stale_timeout
         if stale != self._stale:
             self._on_stale_change(stale, state, t0)
+        elif stale and not self._reanchored and state is not None and t0 - state[3] > _REANCHOR_S:
+            self._reanchor()
         self._stale = stale
         cache = self._cache
         if stale:
@@ -548,22 +554,32 @@ class ForceNode(Node):
             )
             self._cache = (state, snap, res, w)
         compute = time.monotonic() - t0
-        self._publish(res, w, compute, state, snap)
+        # A hold on a stale state answers no state: stamped 0, so no consumer (the sim's
+        # content check, a drive) can take it for an answer to the last state it sent.
+        self._publish(res, w, compute, _NO_STATE if stale else state, snap)
         self._account(t0, compute, res.producer)
 
     def _on_stale_change(self, stale: bool, state: tuple | None, t0: float) -> None:
-        """Log the start and end of a stale episode; while stale, the next valid state is
-        taken whatever its stamp (a restarted publisher's stamps go back).
+        """Log the start and end of a stale episode.
 
         # called from the 2 kHz tick, on a change only
         """
-        if stale:
-            self._newest_ns = -(2**63)
-            if self._io is not None:
-                self._io.accept_any_stamp()
-        if state is None:
-            return  # no state yet: not an episode
-        self._stale_cond.update(stale, f"no fresh state for {t0 - state[3]:.3f} s")
+        if not stale:
+            self._reanchored = False
+        if state is not None:  # no state yet: not an episode
+            self._stale_cond.update(stale, f"no fresh state for {t0 - state[3]:.3f} s")
+
+    def _reanchor(self) -> None:
+        """No state for _REANCHOR_S: the publisher is gone, so the next valid state is
+        taken whatever its stamp (a restarted publisher's stamps may go back). Not sooner:
+        in a short stale episode (a loaded machine) old stamps are still a backlog.
+
+        # called from the 2 kHz tick, once per stale episode
+        """
+        self._reanchored = True
+        self._newest_ns = -(2**63)
+        if self._io is not None:
+            self._io.accept_any_stamp()
 
     def _take_states(self) -> None:
         """Read the state subscription directly at the start of the cycle (read, update,
@@ -631,9 +647,8 @@ class ForceNode(Node):
         now_ns = time.time_ns()
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(now_ns, 1_000_000_000)
         msg.header.frame_id = "base"
-        if state is not None:
-            msg.state_stamp.sec, msg.state_stamp.nanosec = state[2]
-            msg.state_source_time = state[5]
+        msg.state_stamp.sec, msg.state_stamp.nanosec = state[2]
+        msg.state_source_time = state[5]
         fa = array.array("d", res.forces.tobytes())
         msg.forces = fa
         msg.cable_active = snap.distributor.active.tolist()

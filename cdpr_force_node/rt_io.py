@@ -415,9 +415,8 @@ class RtIo(_Io):
         self.desired[:] = w
         np.subtract(w, res.residual, out=self.achieved)
         sp.stamp_ns = time.time_ns()
-        if state is not None:
-            sp.state_sec, sp.state_nanosec = state[2]
-            sp.state_source_ns = state[5]
+        sp.state_sec, sp.state_nanosec = state[2] if state is not None else (0, 0)
+        sp.state_source_ns = state[5] if state is not None else 0
         name = self._names.get(method_name)
         if name is None:
             name = self._names[method_name] = method_name.encode()
