@@ -7,7 +7,7 @@
   <maintainer email="dev@example.com">CDPR force-control developers</maintainer>
   <license>Apache-2.0</license>
 
-  <!-- headers and libraries of the real-time I/O extension (cdpr_force_node/csrc/rt_io.c) -->
+  <!-- headers and libraries of the real-time I/O extension (cdpr_ros_common/csrc/rt_io.c) -->
   <build_depend>rcl</build_depend>
   <build_depend>std_msgs</build_depend>
   <build_depend>cdpr_msgs</build_depend>

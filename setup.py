@@ -5,9 +5,9 @@ from setuptools import Extension, setup
 
 package_name = "cdpr_control"
 
-# Headers and libraries of the force node's real-time I/O (csrc/rt_io.c): Jazzy installs
-# each package's headers under <prefix>/include/<package>/ (apt: /opt/ros/jazzy, here:
-# .venv and install/cdpr_msgs); colcon puts the prefixes on AMENT_PREFIX_PATH.
+# Headers and libraries of the nodes' real-time I/O (cdpr_ros_common/csrc/rt_io.c): Jazzy
+# installs each package's headers under <prefix>/include/<package>/ (apt: /opt/ros/jazzy,
+# here: .venv and install/cdpr_msgs); colcon puts the prefixes on AMENT_PREFIX_PATH.
 _RT_IO_HEADERS = [
     "rcl", "rcutils", "rmw", "rosidl_runtime_c", "rosidl_typesupport_interface",
     "rosidl_dynamic_typesupport", "rcl_yaml_param_parser", "type_description_interfaces",
@@ -34,8 +34,8 @@ def _rt_io_extension() -> list[Extension]:
     lib_dirs = sorted({os.path.join(p, "lib") for p in prefixes if os.path.isdir(p)})
     return [
         Extension(
-            "cdpr_force_node._rt_io",
-            sources=["cdpr_force_node/csrc/rt_io.c"],
+            "cdpr_ros_common._rt_io",
+            sources=["cdpr_ros_common/csrc/rt_io.c"],
             include_dirs=list(dict.fromkeys(include.values())),
             library_dirs=lib_dirs,
             runtime_library_dirs=lib_dirs,
@@ -49,7 +49,14 @@ def _rt_io_extension() -> list[Extension]:
 setup(
     name=package_name,
     version="0.3.2",
-    packages=["cdpr_force_node", "cdpr_sim_node", "cdpr_tools"],
+    packages=[
+        "cdpr_core",
+        "cdpr_ros_common",
+        "cdpr_force_node",
+        "cdpr_sim_node",
+        "cdpr_tools",
+        "cdpr_tools.scenario",
+    ],
     data_files=[
         ("share/ament_index/resource_index/packages", ["resource/" + package_name]),
         ("share/" + package_name, ["package.xml"]),
@@ -59,11 +66,11 @@ setup(
         ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
     ],
     # The compiled twin of the 2 kHz distribution path, loaded with ctypes (no Python API):
-    # cdpr_force_node/compiled.py. Built in place by scripts/setup.sh, installed by colcon.
+    # cdpr_core/compiled.py. Built in place by scripts/setup.sh, installed by colcon.
     ext_modules=[
         Extension(
-            "cdpr_force_node._distribute",
-            sources=["cdpr_force_node/csrc/distribute.c", "cdpr_force_node/csrc/controller.c"],
+            "cdpr_core._distribute",
+            sources=["cdpr_core/csrc/distribute.c", "cdpr_core/csrc/controller.c"],
             extra_compile_args=["-O3", "-fno-math-errno"],
             libraries=["m"],
         ),

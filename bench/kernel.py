@@ -20,9 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
-from cdpr_force_node.distribution import Backend, DistributorConfig, ForceDistributor, Method
-from cdpr_force_node.geometry import structure_matrix
-from cdpr_force_node.robot import load_robot, robot_from_dict
+from cdpr_core.distribution import Backend, DistributorConfig, ForceDistributor, Method
+from cdpr_core.geometry import structure_matrix
+from cdpr_core.robot import load_robot, robot_from_dict
 
 ROOT = Path(__file__).resolve().parent.parent
 

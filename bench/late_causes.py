@@ -31,7 +31,7 @@ import rclpy
 import yaml
 
 import cdpr_force_node.node as force_node
-from cdpr_force_node.rt_io import RtIo
+from cdpr_ros_common.rt_io import RtIo
 from cdpr_tools.procs import ROOT, NodeProcess, free_domain_id, ros_env
 
 PARAMS = ROOT / "config/params/paper_r2_rescue.yaml"

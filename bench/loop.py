@@ -31,7 +31,7 @@ from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.serialization import deserialize_message
 
 from cdpr_msgs.msg import PlatformState, WinchSetpoint
-from cdpr_tools import topics
+from cdpr_ros_common import topics
 from cdpr_tools.bag import BagReader
 from cdpr_tools.procs import ROOT, NodeProcess, free_domain_id
 

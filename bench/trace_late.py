@@ -38,7 +38,7 @@ import yaml
 from rclpy.serialization import deserialize_message
 
 from cdpr_msgs.msg import WinchSetpoint
-from cdpr_tools import topics
+from cdpr_ros_common import topics
 from cdpr_tools.bag import BagReader
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -49,7 +49,9 @@ EVENTS = (
     "irq/softirq_entry", "irq/softirq_exit", "irq_vectors/local_timer_entry",
     "irq_vectors/local_timer_exit",
 )  # fmt: skip
-LOOP_COMM = "cdpr_force_loop"  # the loop thread's kernel name (cdpr_tools.affinity.name_thread)
+LOOP_COMM = (
+    "cdpr_force_loop"  # the loop thread's kernel name (cdpr_ros_common.realtime.name_thread)
+)
 SLOW_S = 200e-6
 _LINE = re.compile(r"^\s*(.+?)-(\d+)\s+\[\d+\]\s+\S+\s+([\d.]+): (\w+): (.*)$")
 

@@ -28,24 +28,23 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
+from cdpr_core.controller import controller_step, safe_hold
+from cdpr_core.distribution import ForceDistributor, Producer
+from cdpr_core.errors import CdprError
+from cdpr_core.robot import RobotModel, load_robot, resolve_robot_file
 from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
-from cdpr_tools import topics
-from cdpr_tools.affinity import (
+from cdpr_ros_common import rt_io, topics
+from cdpr_ros_common.realtime import (
     middleware_threads,
     name_thread,
     pin_process,
     pin_thread,
     set_fifo,
 )
-from cdpr_tools.ros_params import check_value, declare_params
+from cdpr_ros_common.ros_params import check_value, declare_params
+from cdpr_ros_common.rt_io import RtIo, RtIoError
 
-from . import rt_io
-from .controller import controller_step, safe_hold
-from .distribution import ForceDistributor, Producer
-from .errors import CdprError
 from .params import FORCE_PARAMS, ForceParams, make_distributor, robot_defaults
-from .robot import RobotModel, load_robot, resolve_robot_file
-from .rt_io import RtIo, RtIoError
 
 __all__ = ["ForceNode", "PhaseLock", "check_values", "main", "pose_from_state"]
 

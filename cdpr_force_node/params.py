@@ -11,9 +11,15 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from .distribution import Backend, DistributorConfig, FeasibleMethod, ForceDistributor, Method
-from .robot import RobotModel
-from .wrench import FieldGains
+from cdpr_core.distribution import (
+    Backend,
+    DistributorConfig,
+    FeasibleMethod,
+    ForceDistributor,
+    Method,
+)
+from cdpr_core.robot import RobotModel
+from cdpr_core.wrench import FieldGains
 
 __all__ = [
     "BACKENDS",
@@ -94,8 +100,8 @@ def make_distributor(robot: RobotModel, params: ForceParams, removed: set[int]) 
 
 
 def _spec():  # built lazily so the maths package does not import rclpy at import time
-    from cdpr_tools.affinity import check_cpus
-    from cdpr_tools.ros_params import ParamSpec as S
+    from cdpr_ros_common.realtime import check_cpus
+    from cdpr_ros_common.ros_params import ParamSpec as S
 
     return (
         S("robot_file", "string", "", "robot description YAML (config/robots/*.yaml); "

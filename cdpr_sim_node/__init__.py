@@ -1,26 +1,6 @@
-"""CDPR simulator: platform dynamics (numpy, :mod:`.dynamics`) and its ROS node (:mod:`.node`).
+"""The simulator node (:mod:`.node`, rclpy) around the platform dynamics of
+:mod:`cdpr_core.dynamics` (eq. 4, Euler–Cromer).
 
-Importing the package does not import rclpy, so DDS-free tools can use the dynamics.
+Importing the package imports nothing else, so DDS-free tools can use the dynamics from
+:mod:`cdpr_core` without rclpy.
 """
-
-from .dynamics import (
-    SimState,
-    accelerations,
-    angular_kinematics,
-    break_cable,
-    effective_forces,
-    euler_cromer_step,
-    initial_state,
-    quaternion_from_rpy,
-)
-
-__all__ = [
-    "SimState",
-    "accelerations",
-    "angular_kinematics",
-    "break_cable",
-    "effective_forces",
-    "euler_cromer_step",
-    "initial_state",
-    "quaternion_from_rpy",
-]

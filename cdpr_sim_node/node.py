@@ -47,16 +47,7 @@ from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import UInt16
 
-from cdpr_force_node import rt_io
-from cdpr_force_node.errors import CdprError, ConfigError
-from cdpr_force_node.robot import RobotModel, load_robot, resolve_robot_file
-from cdpr_force_node.rt_io import SimIo
-from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
-from cdpr_tools.affinity import check_cpus, name_thread, pin_process
-from cdpr_tools.ros_params import ParamSpec, check_value
-from cdpr_tools.topics import CABLE_BREAK, LATEST_QOS, REQUEST_BREAK, SETPOINT, STATE
-
-from .dynamics import (
+from cdpr_core.dynamics import (
     SimState,
     angular_kinematics,
     break_cable,
@@ -64,6 +55,14 @@ from .dynamics import (
     initial_state,
     quaternion_from_rpy,
 )
+from cdpr_core.errors import CdprError, ConfigError
+from cdpr_core.robot import RobotModel, load_robot, resolve_robot_file
+from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
+from cdpr_ros_common import rt_io
+from cdpr_ros_common.realtime import check_cpus, name_thread, pin_process
+from cdpr_ros_common.ros_params import ParamSpec, check_value
+from cdpr_ros_common.rt_io import SimIo
+from cdpr_ros_common.topics import CABLE_BREAK, LATEST_QOS, REQUEST_BREAK, SETPOINT, STATE
 
 __all__ = ["PARAMS", "ParamSpec", "Params", "SimNode", "check_params", "main"]
 

@@ -1,7 +1,7 @@
 """``cdpr_recorder``: record every topic of the stack into a rosbag2-compatible MCAP file.
 
 Subscribes *raw* (serialised CDR bytes, no deserialisation) to every topic of
-:data:`cdpr_tools.topics.TOPICS` plus any extra ``--topics``, and writes them with
+:data:`cdpr_ros_common.topics.TOPICS` plus any extra ``--topics``, and writes them with
 :class:`cdpr_tools.bag.BagWriter` to ``<output_dir>/<prefix>_YYYYmmdd_HHMMSS.mcap``.
 
 - Executor: ``rclpy.experimental.EventsExecutor`` by default (measured here: ~30 µs of CPU per
@@ -51,8 +51,8 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
-from cdpr_tools import topics as topic_table
-from cdpr_tools.affinity import pin_process
+from cdpr_ros_common import topics as topic_table
+from cdpr_ros_common.realtime import pin_process
 from cdpr_tools.bag import BagError, BagWriter, normalize_type_name
 from cdpr_tools.procs import split_ros_args
 

@@ -57,9 +57,9 @@ from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPo
 from rclpy.task import Future
 from std_msgs.msg import Bool
 
+from cdpr_ros_common.topics import PARAMETER_EVENTS, TOPICS
 from cdpr_tools.bag import BagError, BagReader, normalize_type_name
 from cdpr_tools.procs import split_ros_args
-from cdpr_tools.topics import PARAMETER_EVENTS, TOPICS
 
 try:
     from std_srvs.srv import SetBool

@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from cdpr_tools import topics
+from cdpr_ros_common import topics
 from cdpr_tools.bag import BagReader
 
 __all__ = ["RunData", "format_summary", "load_run", "method_switches", "plot_fig6", "summarize"]

@@ -2,7 +2,7 @@
 
 For every recorded setpoint (``/cdpr/winch_setpoint``) the tool takes the platform state that
 setpoint was computed from (``state_stamp``), and calls the force node's own cycle,
-:func:`cdpr_force_node.controller.controller_step`, with the parameters in force at that cycle.
+:func:`cdpr_core.controller.controller_step`, with the parameters in force at that cycle.
 It writes a new bag (the re-evaluated setpoints on the setpoint topic, plus the recorded
 states, cable breaks and parameter events), a per-cycle CSV, a PNG of recorded vs re-evaluated
 forces, a JSON summary, and prints a one-screen summary.
@@ -56,14 +56,14 @@ import numpy as np
 import yaml
 from numpy.typing import NDArray
 
-from cdpr_force_node.controller import controller_step, safe_hold
-from cdpr_force_node.distribution import DistributionResult, ForceDistributor, Producer
-from cdpr_force_node.errors import CdprError, ConfigError
+from cdpr_core.controller import controller_step, safe_hold
+from cdpr_core.distribution import DistributionResult, ForceDistributor, Producer
+from cdpr_core.errors import CdprError, ConfigError
+from cdpr_core.robot import RobotModel, load_robot, resolve_robot_file
 from cdpr_force_node.node import check_values as node_check_values
 from cdpr_force_node.node import pose_from_state as node_pose_from_state
 from cdpr_force_node.params import FORCE_PARAMS, ForceParams, make_distributor, robot_defaults
-from cdpr_force_node.robot import RobotModel, load_robot, resolve_robot_file
-from cdpr_tools import topics
+from cdpr_ros_common import topics
 from cdpr_tools.bag import BagError, BagReader, BagWriter
 
 __all__ = [

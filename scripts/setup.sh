@@ -3,8 +3,8 @@
 #   1. .venv with pinned ROS 2 Jazzy wheels and project dependencies (constraints.txt),
 #   2. the wheels' CMake files repointed at this interpreter (jazzy-on-pip.md),
 #   3. colcon build of msg_defs/ (cdpr_msgs) and the root ament_python package (cdpr_control),
-#      which compiles the force node's C kernel and real-time I/O in place
-#      (cdpr_force_node/_distribute*.so, _rt_io*.so).
+#      which compiles the C kernel and the real-time I/O in place
+#      (cdpr_core/_distribute*.so, cdpr_ros_common/_rt_io*.so).
 # Each step is skipped when the stamp of its inputs is unchanged, so a re-run takes ~1 s.
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -40,14 +40,14 @@ fi
 
 # --- 3. colcon build --------------------------------------------------------------------
 # colcon stops descending at the root package, so msg_defs is named explicitly.
-want=$(find msg_defs package.xml setup.py setup.cfg resource config launch cdpr_force_node/csrc \
-  -type f 2>/dev/null \
+want=$(find msg_defs package.xml setup.py setup.cfg resource config launch cdpr_core/csrc \
+  cdpr_ros_common/csrc -type f 2>/dev/null \
   | sort | xargs cat | cat - <(echo "$want") | sha256sum | cut -c1-16)
-kernel=$(ls cdpr_force_node/_distribute*.so 2>/dev/null || true)
-rt_io=$(ls cdpr_force_node/_rt_io*.so 2>/dev/null || true)
+kernel=$(ls cdpr_core/_distribute*.so 2>/dev/null || true)
+rt_io=$(ls cdpr_ros_common/_rt_io*.so 2>/dev/null || true)
 if [ "$(cat install/.stamp 2>/dev/null)" != "$want" ] || [ -z "$kernel" ] || [ -z "$rt_io" ] \
-  || [ -n "$(find cdpr_force_node/csrc -newer "$kernel" -type f)" ] \
-  || [ -n "$(find cdpr_force_node/csrc -newer "$rt_io" -type f)" ]; then
+  || [ -n "$(find cdpr_core/csrc -newer "$kernel" -type f)" ] \
+  || [ -n "$(find cdpr_ros_common/csrc -newer "$rt_io" -type f)" ]; then
   echo "[setup] colcon build"; mkdir -p log
   (
     export PATH="$VENV/bin:$PATH" VIRTUAL_ENV="$VENV"
@@ -57,9 +57,9 @@ if [ "$(cat install/.stamp 2>/dev/null)" != "$want" ] || [ -z "$kernel" ] || [ -
       --cmake-args -DPython3_EXECUTABLE="$VENV/bin/python" -DBUILD_TESTING=OFF \
       > log/colcon-build.txt 2>&1 || { tail -40 log/colcon-build.txt; exit 1; }
   )
-  ls cdpr_force_node/_distribute*.so >/dev/null 2>&1 \
+  ls cdpr_core/_distribute*.so >/dev/null 2>&1 \
     || { echo "[setup] the C kernel was not built; see log/colcon-build.txt"; exit 1; }
-  ls cdpr_force_node/_rt_io*.so >/dev/null 2>&1 \
+  ls cdpr_ros_common/_rt_io*.so >/dev/null 2>&1 \
     || { echo "[setup] the real-time I/O was not built; see log/colcon-build.txt"; exit 1; }
   echo "$want" > install/.stamp
 fi

@@ -13,7 +13,7 @@ from types import ModuleType
 import numpy as np
 import pytest
 
-from cdpr_force_node import distribution as D
+from cdpr_core import distribution as D
 
 
 def _distributor(AT, w, f_min, f_max, **cfg) -> tuple[D.ForceDistributor, np.ndarray, np.ndarray]:

@@ -20,7 +20,7 @@ from scipy.optimize import linprog, lsq_linear
 from scipy.spatial.transform import Rotation
 
 # ---------------------------------------------------------------------------------------
-# Geometry (eqs. 1-3), written independently of cdpr_force_node.geometry
+# Geometry (eqs. 1-3), written independently of cdpr_core.geometry
 # ---------------------------------------------------------------------------------------
 
 

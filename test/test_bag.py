@@ -27,8 +27,8 @@ from rclpy.serialization import deserialize_message, serialize_message  # noqa: 
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension, UInt16  # noqa: E402
 
 from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint  # noqa: E402
+from cdpr_ros_common.topics import TOPICS  # noqa: E402
 from cdpr_tools import bag  # noqa: E402
-from cdpr_tools.topics import TOPICS  # noqa: E402
 
 pytestmark = pytest.mark.ros
 

@@ -16,7 +16,7 @@ pytest.importorskip("rclpy")
 from rclpy.serialization import serialize_message
 
 from cdpr_msgs.msg import PlatformState, WinchSetpoint
-from cdpr_tools import topics
+from cdpr_ros_common import topics
 from cdpr_tools.bag import BagWriter
 from cdpr_tools.procs import ROOT
 

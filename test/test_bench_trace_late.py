@@ -13,7 +13,7 @@ import pytest
 pytest.importorskip("rclpy")
 pytest.importorskip("cdpr_msgs")
 
-from cdpr_tools.affinity import name_thread
+from cdpr_ros_common.realtime import name_thread
 from cdpr_tools.procs import ROOT
 
 LOOP = "cdpr_force_loop"

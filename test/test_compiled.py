@@ -18,19 +18,19 @@ from hypothesis import strategies as st
 from references import nearest_corner_ref
 from strategies import make_problem
 
-from cdpr_force_node import compiled
-from cdpr_force_node.controller import controller_step
-from cdpr_force_node.distribution import (
+from cdpr_core import compiled
+from cdpr_core.controller import controller_step
+from cdpr_core.distribution import (
     Backend,
     DistributorConfig,
     ForceDistributor,
     Method,
     Producer,
 )
-from cdpr_force_node.errors import InputError
-from cdpr_force_node.geometry import structure_matrix
-from cdpr_force_node.robot import load_robot, resolve_robot_file, robot_from_dict
-from cdpr_force_node.wrench import FieldGains, desired_wrench
+from cdpr_core.errors import InputError
+from cdpr_core.geometry import structure_matrix
+from cdpr_core.robot import load_robot, resolve_robot_file, robot_from_dict
+from cdpr_core.wrench import FieldGains, desired_wrench
 
 
 def _compiled(n, lo, hi, **cfg) -> ForceDistributor:

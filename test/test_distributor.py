@@ -11,7 +11,7 @@ from hypothesis import strategies as st
 from references import lp_margin, min_norm_qp_r1, nearest_corner_ref, slack_qp_ref
 from strategies import ROBOT_DIR_HINT, cablar, make_problem, problems
 
-from cdpr_force_node.distribution import (
+from cdpr_core.distribution import (
     DistributorConfig,
     FeasibleMethod,
     ForceDistributor,
@@ -20,10 +20,10 @@ from cdpr_force_node.distribution import (
     nearest_corner,
     puncture,
 )
-from cdpr_force_node.errors import CdprError, InputError
-from cdpr_force_node.geometry import structure_matrix
-from cdpr_force_node.robot import load_robot
-from cdpr_force_node.wrench import gravity_wrench
+from cdpr_core.errors import CdprError, InputError
+from cdpr_core.geometry import structure_matrix
+from cdpr_core.robot import load_robot
+from cdpr_core.wrench import gravity_wrench
 
 BOUNDARY = 1e-7
 

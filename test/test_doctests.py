@@ -8,11 +8,11 @@ import importlib
 import pytest
 
 MODULES = [
-    "cdpr_force_node.geometry",
-    "cdpr_force_node.solution_space",
-    "cdpr_force_node.nearest_corner",
-    "cdpr_force_node.distribution",
-    "cdpr_force_node.wrench",
+    "cdpr_core.geometry",
+    "cdpr_core.solution_space",
+    "cdpr_core.nearest_corner",
+    "cdpr_core.distribution",
+    "cdpr_core.wrench",
 ]
 
 

@@ -1,4 +1,4 @@
-"""Tests of cdpr_sim_node.dynamics: eq. (4) and the Euler–Cromer step (section 4.1)."""
+"""Tests of cdpr_core.dynamics: eq. (4) and the Euler–Cromer step (section 4.1)."""
 
 from __future__ import annotations
 
@@ -11,10 +11,7 @@ from hypothesis import strategies as st
 from scipy.optimize import linprog
 from scipy.spatial.transform import Rotation
 
-from cdpr_force_node.errors import InputError, SingularPoseError
-from cdpr_force_node.geometry import structure_matrix
-from cdpr_force_node.robot import RobotModel, load_robot, robot_from_dict
-from cdpr_sim_node.dynamics import (
+from cdpr_core.dynamics import (
     SimState,
     accelerations,
     angular_kinematics,
@@ -24,6 +21,9 @@ from cdpr_sim_node.dynamics import (
     initial_state,
     quaternion_from_rpy,
 )
+from cdpr_core.errors import InputError, SingularPoseError
+from cdpr_core.geometry import structure_matrix
+from cdpr_core.robot import RobotModel, load_robot, robot_from_dict
 
 ROBOTS = Path(__file__).resolve().parents[1] / "config" / "robots"
 DT = 1e-3  # paper section 4.1

@@ -15,9 +15,9 @@ from hypothesis import strategies as st
 from references import cable_potential, rpy_matrix, structure_matrix_ref
 from strategies import random_robot, seeds
 
-from cdpr_force_node.errors import CdprError, InputError, SingularPoseError
-from cdpr_force_node.geometry import kardan_matrix, rotation_rpy, structure_matrix
-from cdpr_force_node.robot import robot_from_dict
+from cdpr_core.errors import CdprError, InputError, SingularPoseError
+from cdpr_core.geometry import kardan_matrix, rotation_rpy, structure_matrix
+from cdpr_core.robot import robot_from_dict
 
 
 def _robot(dof: int, b, p=None, **kw):
@@ -171,7 +171,7 @@ def test_kernel_basis_is_an_orthonormal_null_space(n: int, m: int) -> None:
     """H of eqs. 6-7 against scipy's null space: A^T H = 0, H^T H = I, same span."""
     from scipy.linalg import null_space
 
-    from cdpr_force_node.solution_space import kernel_basis
+    from cdpr_core.solution_space import kernel_basis
 
     AT = np.random.default_rng(n * 100 + m).normal(size=(n, m))
     H = kernel_basis(AT)

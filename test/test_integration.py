@@ -27,7 +27,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
 from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
-from cdpr_tools import topics
+from cdpr_ros_common import topics
 from cdpr_tools.demo import run_demo
 from cdpr_tools.param_tool import ParamClient, parse_value
 from cdpr_tools.procs import ROOT, NodeProcess

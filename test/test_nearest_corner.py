@@ -19,8 +19,8 @@ from references import (
 )
 from strategies import cablar, ipanema, make_problem, problems, seeds, unit_square
 
-from cdpr_force_node.distribution import nearest_corner
-from cdpr_force_node.errors import InputError
+from cdpr_core.distribution import nearest_corner
+from cdpr_core.errors import InputError
 
 p_small = st.sampled_from([1.0, 2.0, 2.5, 8.0, 20.0, 50.0, 100.0])
 p_any = st.floats(0.0, 4.0).map(lambda e: float(10.0**e))  # log-uniform in [1, 1e4]

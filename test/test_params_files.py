@@ -10,12 +10,12 @@ import yaml
 
 pytest.importorskip("cdpr_msgs")
 
+from cdpr_core.robot import load_robot, resolve_robot_file
 from cdpr_force_node.node import check_values
 from cdpr_force_node.params import FORCE_PARAMS, robot_defaults
-from cdpr_force_node.robot import load_robot, resolve_robot_file
+from cdpr_ros_common.ros_params import markdown_table
 from cdpr_sim_node.node import PARAMS as SIM_PARAMS
 from cdpr_sim_node.node import check_params
-from cdpr_tools.ros_params import markdown_table
 
 ROOT = Path(__file__).resolve().parent.parent
 PARAM_FILES = sorted((ROOT / "config" / "params").glob("*.yaml"))

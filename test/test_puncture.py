@@ -21,7 +21,7 @@ from references import (
 )
 from strategies import cablar, ipanema, make_problem, problems, unit_square
 
-from cdpr_force_node.distribution import improved_closed_form, puncture
+from cdpr_core.distribution import improved_closed_form, puncture
 
 BOUNDARY = 1e-7  # |LP margin| below BOUNDARY * max f_max: too close to call, skipped
 

@@ -28,7 +28,7 @@ from rclpy.serialization import deserialize_message, serialize_message  # noqa: 
 from std_msgs.msg import Float64MultiArray, String, UInt16  # noqa: E402
 
 from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint  # noqa: E402
-from cdpr_tools import topics  # noqa: E402
+from cdpr_ros_common import topics  # noqa: E402
 from cdpr_tools.bag import BagReader  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]

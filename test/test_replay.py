@@ -29,7 +29,7 @@ from test_recorder import (  # noqa: E402
 )
 
 from cdpr_msgs.msg import CableBreak, PlatformState  # noqa: E402
-from cdpr_tools import topics  # noqa: E402
+from cdpr_ros_common import topics  # noqa: E402
 from cdpr_tools.bag import BagReader, BagWriter  # noqa: E402
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]

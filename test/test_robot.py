@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import yaml
 
-from cdpr_force_node.errors import ConfigError
-from cdpr_force_node.geometry import structure_matrix
-from cdpr_force_node.robot import load_robot
+from cdpr_core.errors import ConfigError
+from cdpr_core.geometry import structure_matrix
+from cdpr_core.robot import load_robot
 
 ROBOT_DIR = Path(__file__).resolve().parents[1] / "config" / "robots"
 SHIPPED = sorted(ROBOT_DIR.glob("*.yaml"))

@@ -23,12 +23,12 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.qos import QoSProfile, ReliabilityPolicy
 from std_msgs.msg import Float64MultiArray
 
-from cdpr_force_node import rt_io
-from cdpr_force_node.distribution import DistributionResult, Producer
-from cdpr_force_node.errors import CdprError
+from cdpr_core.distribution import DistributionResult, Producer
+from cdpr_core.errors import CdprError
+from cdpr_core.robot import load_robot, resolve_robot_file, robot_from_dict
 from cdpr_force_node.node import pose_from_state
-from cdpr_force_node.robot import load_robot, resolve_robot_file, robot_from_dict
 from cdpr_msgs.msg import PlatformState, WinchSetpoint
+from cdpr_ros_common import rt_io
 
 if rt_io.load()[0] is None:
     pytest.skip(f"real-time I/O not built: {rt_io.load()[1]}", allow_module_level=True)

@@ -14,12 +14,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from cdpr_force_node.errors import ConfigError
+from cdpr_core.errors import ConfigError
 from cdpr_tools.scenario import main, r1_claims, run_sweep, run_timing
-from cdpr_tools.scenario_config import load_scenario, scenario_from_dict
-from cdpr_tools.scenario_metrics import summarize
-from cdpr_tools.scenario_run import run_scenario
-from cdpr_tools.scenario_workspace import scenario_workspaces
+from cdpr_tools.scenario.config import load_scenario, scenario_from_dict
+from cdpr_tools.scenario.metrics import summarize
+from cdpr_tools.scenario.run import run_scenario
+from cdpr_tools.scenario.workspace import scenario_workspaces
 
 SCENARIOS = Path(__file__).resolve().parents[1] / "config" / "scenarios"
 

@@ -25,9 +25,9 @@ from rclpy.executors import SingleThreadedExecutor  # noqa: E402
 from std_msgs.msg import UInt16  # noqa: E402
 
 from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint  # noqa: E402
+from cdpr_ros_common.topics import CABLE_BREAK, REQUEST_BREAK, SETPOINT, STATE  # noqa: E402
 from cdpr_sim_node.node import PARAMS, Params, check_params  # noqa: E402
 from cdpr_tools.procs import reserve_domain  # noqa: E402
-from cdpr_tools.topics import CABLE_BREAK, REQUEST_BREAK, SETPOINT, STATE  # noqa: E402
 
 pytestmark = pytest.mark.ros
 

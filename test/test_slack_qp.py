@@ -10,8 +10,8 @@ from hypothesis import strategies as st
 from references import lp_feasible_point, lp_margin, slack_qp_ref
 from strategies import cablar, problems, unit_square
 
-from cdpr_force_node.distribution import slack_qp
-from cdpr_force_node.errors import InputError
+from cdpr_core.distribution import slack_qp
+from cdpr_core.errors import InputError
 
 # OSQP runs at eps 1e-7 without polishing: the forces agree with BVLS to ~1e-4 N on most
 # problems but only to ~1.5e-3 N on ~6 % of them (flat directions when D2 is small), so

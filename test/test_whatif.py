@@ -28,15 +28,15 @@ from rcl_interfaces.msg import Parameter as ParameterMsg
 from rcl_interfaces.msg import ParameterEvent
 from rclpy.serialization import deserialize_message, serialize_message
 
-from cdpr_force_node.controller import controller_step, safe_hold
-from cdpr_force_node.distribution import ForceDistributor
-from cdpr_force_node.errors import ConfigError
+from cdpr_core.controller import controller_step, safe_hold
+from cdpr_core.distribution import ForceDistributor
+from cdpr_core.dynamics import break_cable, euler_cromer_step, initial_state
+from cdpr_core.errors import ConfigError
+from cdpr_core.robot import load_robot, resolve_robot_file
 from cdpr_force_node.params import FORCE_PARAMS, ForceParams
-from cdpr_force_node.robot import load_robot, resolve_robot_file
 from cdpr_msgs.msg import PlatformState, WinchSetpoint
-from cdpr_sim_node.dynamics import break_cable, euler_cromer_step, initial_state
+from cdpr_ros_common import topics
 from cdpr_sim_node.node import fill_state_msg
-from cdpr_tools import topics
 from cdpr_tools.bag import BagReader, BagWriter
 from cdpr_tools.param_tool import ParamClient, parse_value
 from cdpr_tools.procs import ROOT, NodeProcess, reserve_domain, ros_env

@@ -9,10 +9,10 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from references import rpy_matrix
 
-from cdpr_force_node.distribution import ForceDistributor
-from cdpr_force_node.geometry import structure_matrix
-from cdpr_force_node.robot import robot_from_dict
-from cdpr_force_node.wrench import (
+from cdpr_core.distribution import ForceDistributor
+from cdpr_core.geometry import structure_matrix
+from cdpr_core.robot import robot_from_dict
+from cdpr_core.wrench import (
     FieldGains,
     attractive_force,
     desired_wrench,

@@ -1,4 +1,5 @@
-"""CPU affinity for the nodes' threads: what ``taskset`` does, from inside the process.
+"""Real-time settings of the nodes' threads: CPU affinity (what ``taskset`` does, from inside
+the process), SCHED_FIFO priorities and kernel thread names.
 
 A robot cell keeps its real-time loop on a core of its own (isolcpus/taskset); these
 helpers let the params YAML say so: the force node's loop thread on one CPU, every other

@@ -14,12 +14,13 @@ from __future__ import annotations
 
 import ctypes
 import time
+from pathlib import Path
 from typing import Any
 
 import numpy as np
 from numpy.typing import NDArray
 
-from .compiled import keeping_the_gil, load_extension
+from cdpr_core.compiled import keeping_the_gil, load_extension
 
 __all__ = [
     "MAX_CABLES",
@@ -36,6 +37,7 @@ _MAX_POSE = 6
 
 _i32, _u32, _i64 = ctypes.c_int32, ctypes.c_uint32, ctypes.c_int64
 _d, _vp = ctypes.c_double, ctypes.c_void_p
+_HERE = Path(__file__).resolve().parent  # setup.py builds _rt_io*.so here
 
 
 class RtIoError(RuntimeError):
@@ -130,7 +132,7 @@ def load() -> tuple[ctypes.CDLL | None, str]:
     global _lib, _fast, _why
     if _lib is not None or _why:
         return _lib, _why
-    lib, _why = load_extension("_rt_io", "ROS headers missing at build time?")
+    lib, _why = load_extension("_rt_io", "ROS headers missing at build time?", _HERE)
     if lib is None:
         return None, _why
     lib.cdpr_io_create.argtypes = [_i32, _i32, _i32, _i32, _i32, _i32]

@@ -4,7 +4,7 @@
  * allocated once. It skips what rclpy does per message in Python (building and
  * converting message objects: ~36 us per take, ~25 us per publish on top of the DDS
  * write here), not what rcl and the middleware do. Loaded with ctypes by
- * cdpr_force_node/rt_io.py; held equal to the rclpy path by test/test_rt_io.py.
+ * cdpr_ros_common/rt_io.py; held equal to the rclpy path by test/test_rt_io.py.
  *
  * Publishing can go through a publisher thread, as realtime_tools' RealtimePublisher does
  * for ros2_controllers: the loop copies the setpoint into a ring slot and posts; the thread
@@ -55,7 +55,7 @@ enum {
 };
 
 /* The latest valid state in the robot's pose coordinates: the C twin of
- * node.pose_from_state plus the fields the loop keeps (cdpr_force_node/rt_io.py). */
+ * node.pose_from_state plus the fields the loop keeps (cdpr_ros_common/rt_io.py). */
 typedef struct {
   double x[CDPR_IO_MAX_POSE];  /* pose coordinates [m, rad] */
   double xd[CDPR_IO_MAX_POSE]; /* their rates [m/s, rad/s] */

@@ -12,10 +12,10 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from cdpr_force_node.distribution import Producer
+from cdpr_core.distribution import Producer
 
-from .scenario_run import ScenarioResult
-from .scenario_workspace import WorkspaceMap
+from .run import ScenarioResult
+from .workspace import WorkspaceMap
 
 __all__ = [
     "plot_sweep",

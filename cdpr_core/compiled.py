@@ -84,10 +84,12 @@ def load() -> tuple[ctypes.CDLL | None, str]:
     return _lib, _why
 
 
-def load_extension(stem: str, hint: str) -> tuple[ctypes.CDLL | None, str]:
-    """The ctypes library ``<stem>*.so`` that setup.py builds next to this file, or
-    (None, why) naming the file and ``hint``."""
-    here = Path(__file__).resolve().parent
+def load_extension(
+    stem: str, hint: str, where: str | Path | None = None
+) -> tuple[ctypes.CDLL | None, str]:
+    """The ctypes library ``<stem>*.so`` that setup.py builds into the package directory
+    ``where`` (default: this file's, cdpr_core/), or (None, why) naming the file and ``hint``."""
+    here = Path(where) if where is not None else Path(__file__).resolve().parent
     found = [
         p for s in importlib.machinery.EXTENSION_SUFFIXES if (p := here / f"{stem}{s}").is_file()
     ]

@@ -3,7 +3,7 @@
 Per step k (t_k = k dt), exactly what the two nodes do, without DDS in between:
 
 1. scheduled cable breaks with t_break <= t_k + dt/2 are applied to the simulator state
-   (``cdpr_sim_node.dynamics.break_cable``, the sim node's rule), and the distributor drops
+   (``cdpr_core.dynamics.break_cable``, the sim node's rule), and the distributor drops
    the broken cable (the force node does this when the state message reports it);
 2. the controller step of the force node's ``tick``: ``structure_matrix`` ->
    ``desired_wrench`` (eq. 15) -> ``ForceDistributor.compute``;
@@ -14,7 +14,7 @@ Per step k (t_k = k dt), exactly what the two nodes do, without DDS in between:
    arrives the simulator applies f_min on intact cables (the sim node's default command).
 
 No second implementation of any equation lives here: the runner only sequences the core
-(``cdpr_force_node``) and the simulator (``cdpr_sim_node.dynamics``).
+(``cdpr_force_node``) and the simulator (``cdpr_core.dynamics``).
 """
 
 from __future__ import annotations
@@ -27,18 +27,18 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from cdpr_force_node.controller import controller_step
-from cdpr_force_node.distribution import (
+from cdpr_core.controller import controller_step
+from cdpr_core.distribution import (
     DistributionResult,
     DistributorConfig,
     ForceDistributor,
 )
-from cdpr_force_node.errors import CdprError
-from cdpr_force_node.robot import RobotModel
-from cdpr_force_node.wrench import FieldGains
-from cdpr_sim_node.dynamics import SimState, break_cable, euler_cromer_step, initial_state
+from cdpr_core.dynamics import SimState, break_cable, euler_cromer_step, initial_state
+from cdpr_core.errors import CdprError
+from cdpr_core.robot import RobotModel
+from cdpr_core.wrench import FieldGains
 
-from .scenario_config import Scenario
+from .config import Scenario
 
 __all__ = [
     "ScenarioResult",
@@ -71,7 +71,7 @@ def timed_controller_step(
     x_goal: FloatArray,
     gains: FieldGains,
 ) -> tuple[DistributionResult, FloatArray, int]:
-    """The force node's cycle (cdpr_force_node.controller.controller_step) and its wall
+    """The force node's cycle (cdpr_core.controller.controller_step) and its wall
     time [ns], which the paper's Fig. 7 reports."""
     t0 = time.perf_counter_ns()
     res, w = controller_step(robot, distributor, x, x_dot, x_goal, gains)

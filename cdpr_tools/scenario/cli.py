@@ -8,9 +8,9 @@ Sub-commands (each writes CSV/JSON under ``--out`` and PNG plots under ``--fig-d
     scenario timing    config/scenarios/r1_rescue.yaml --p 8    # compute time: Fig. 7
     scenario check     config/scenarios/*.yaml                  # validate files only
 
-The runner (:mod:`cdpr_tools.scenario_run`) couples the simulator dynamics
-(``cdpr_sim_node.dynamics``) with the force node's controller step (``cdpr_force_node``);
-scenario files are described in :mod:`cdpr_tools.scenario_config`.
+The runner (:mod:`cdpr_tools.scenario.run`) couples the simulator dynamics
+(``cdpr_core.dynamics``) with the force node's controller step (``cdpr_force_node``);
+scenario files are described in :mod:`cdpr_tools.scenario.config`.
 """
 
 from __future__ import annotations
@@ -28,12 +28,12 @@ from typing import Any, TextIO
 
 import numpy as np
 
-from cdpr_force_node.distribution import Producer
-from cdpr_force_node.errors import CdprError
+from cdpr_core.distribution import Producer
+from cdpr_core.errors import CdprError
 
-from .scenario_config import REPO_ROOT, Scenario, load_scenario
-from .scenario_metrics import summarize
-from .scenario_run import ScenarioResult, make_distributor, run_scenario, timed_controller_step
+from .config import REPO_ROOT, Scenario, load_scenario
+from .metrics import summarize
+from .run import ScenarioResult, make_distributor, run_scenario, timed_controller_step
 
 __all__ = [
     "Progress",
@@ -225,11 +225,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     write_csv(res, out / f"{sc.name}.csv")
     write_json(summary, out / f"{sc.name}.json")
     if args.mcap:
-        from .scenario_mcap import write_mcap  # needs the ROS environment (scripts/env.sh)
+        from .mcap import write_mcap  # needs the ROS environment (scripts/env.sh)
 
         write_mcap(res, out / f"{sc.name}.mcap")
     if not args.no_plots:
-        from .scenario_plots import plot_timeseries, plot_trajectories
+        from .plots import plot_timeseries, plot_trajectories
 
         plot_timeseries(res, fig / f"{sc.name}_timeseries.png", t_max=args.plot_until)
         plot_trajectories([res], [summary["t_end_s"]], fig / f"{sc.name}_path.png")
@@ -276,7 +276,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
             wr.writerow([r["p"], r["t_end_s"], r["t_first_s"], 1e3 * r["overshoot_m"],
                          r["peak_speed_mps"], nc[-1] if nc else ""])  # fmt: skip
     if not args.no_plots:
-        from .scenario_plots import plot_sweep, plot_trajectories
+        from .plots import plot_sweep, plot_trajectories
 
         plot_trajectories(runs, [r["t_end_s"] for r in rows], fig / f"{sc.name}_sweep_paths.png")
         plot_sweep(rows, fig / f"{sc.name}_sweep.png")
@@ -289,7 +289,7 @@ def _cmd_sweep(args: argparse.Namespace) -> int:
 
 
 def _cmd_workspace(args: argparse.Namespace) -> int:
-    from .scenario_workspace import scenario_workspaces
+    from .workspace import scenario_workspaces
 
     all_stats = {}
     for file in args.scenario:
@@ -305,7 +305,7 @@ def _cmd_workspace(args: argparse.Namespace) -> int:
         all_stats[sc.name] = stats
         write_json(stats, out / "workspace.json")
         if not args.no_plots:
-            from .scenario_plots import plot_workspace
+            from .plots import plot_workspace
 
             plot_workspace(before, after, fig / f"{sc.name}_workspace.png", sc.start, sc.goal,
                            sc.broken_cables, sc.workspace_axes,
@@ -337,7 +337,7 @@ def _cmd_timing(args: argparse.Namespace) -> int:
     stats["paper_mean_us"] = dict(sc.paper.get("timing_mean_us", {}))
     write_json(stats, out / "timing.json")
     if not args.no_plots:
-        from .scenario_plots import plot_timing
+        from .plots import plot_timing
 
         plot_timing(res, best, fig / f"{sc.name}_timing.png", stats["paper_mean_us"] or None)
     print(f"{'phase':>16} {'steps':>6} {'best mean':>10} {'best median':>12} {'all mean':>9} "

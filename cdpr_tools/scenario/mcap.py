@@ -1,6 +1,6 @@
 """Write a scenario run as a rosbag2 MCAP in the recorder's format (optional).
 
-Uses :class:`cdpr_tools.bag.BagWriter` and the topic table of :mod:`cdpr_tools.topics`; the
+Uses :class:`cdpr_tools.bag.BagWriter` and the topic table of :mod:`cdpr_ros_common.topics`; the
 messages are the nodes' own (``cdpr_msgs``), serialised with ``rclpy.serialization``, so this
 module needs the ROS environment (``source scripts/env.sh``). The runner itself does not.
 Stamps are simulated time (t_k in ns), published at the step the message describes.
@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
-from cdpr_force_node.distribution import Producer
-from cdpr_sim_node.dynamics import SimState
+from cdpr_core.distribution import Producer
+from cdpr_core.dynamics import SimState
 
-from .scenario_run import ScenarioResult
+from .run import ScenarioResult
 
 __all__ = ["write_mcap"]
 
@@ -27,10 +27,9 @@ def write_mcap(res: ScenarioResult, path: Path) -> Path:
     from rclpy.serialization import serialize_message
 
     from cdpr_msgs.msg import PlatformState, WinchSetpoint
+    from cdpr_ros_common.topics import SETPOINT, STATE
     from cdpr_sim_node.node import fill_state_msg
-
-    from .bag import BagWriter
-    from .topics import SETPOINT, STATE
+    from cdpr_tools.bag import BagWriter
 
     robot = res.scenario.robot
     state_msg, sp = PlatformState(), WinchSetpoint()

@@ -16,13 +16,13 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from cdpr_force_node.distribution import FeasibleMethod, improved_closed_form, puncture
-from cdpr_force_node.errors import CdprError
-from cdpr_force_node.geometry import structure_matrix
-from cdpr_force_node.robot import RobotModel
-from cdpr_force_node.wrench import gravity_wrench
+from cdpr_core.distribution import FeasibleMethod, improved_closed_form, puncture
+from cdpr_core.errors import CdprError
+from cdpr_core.geometry import structure_matrix
+from cdpr_core.robot import RobotModel
+from cdpr_core.wrench import gravity_wrench
 
-from .scenario_config import Scenario
+from .config import Scenario
 
 __all__ = ["WorkspaceMap", "lp_feasible", "scenario_workspaces", "static_workspace"]
 

@@ -1,5 +1,5 @@
 /*
- * Compiled twin of the 2 kHz force-distribution path (cdpr_force_node.distribution).
+ * Compiled twin of the 2 kHz force-distribution path (cdpr_core.distribution).
  *
  * The numpy modules (solution_space, puncture, closed_form, nearest_corner) are the
  * reference: they carry the derivations and equation numbers of Boumann & Bruckmann 2020.

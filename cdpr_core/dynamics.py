@@ -23,7 +23,7 @@ dt = 1 ms)::
 
 Example (a 1 kg point mass on four cables, all broken: free fall)::
 
-    >>> from cdpr_force_node.robot import robot_from_dict
+    >>> from cdpr_core.robot import robot_from_dict
     >>> rob = robot_from_dict(dict(name="sq", dof=2, base_anchors=[[0, 0], [1, 0], [1, 1],
     ...     [0, 1]], f_min=1, f_max=10, mass=1))
     >>> s = initial_state(rob, [0.5, 0.5])
@@ -41,10 +41,10 @@ from dataclasses import dataclass, replace
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from cdpr_force_node.errors import InputError, SingularPoseError
-from cdpr_force_node.geometry import kardan_matrix, kardan_rate, rotation_rpy, structure_matrix
-from cdpr_force_node.robot import RobotModel
-from cdpr_force_node.wrench import gravity_wrench, gyroscopic_wrench
+from cdpr_core.errors import InputError, SingularPoseError
+from cdpr_core.geometry import kardan_matrix, kardan_rate, rotation_rpy, structure_matrix
+from cdpr_core.robot import RobotModel
+from cdpr_core.wrench import gravity_wrench, gyroscopic_wrench
 
 __all__ = [
     "SimState",
@@ -98,7 +98,7 @@ def initial_state(
     Raises InputError for a wrong size or non-finite entries, SingularPoseError when a
     cable has zero length at x.
 
-    >>> from cdpr_force_node.robot import robot_from_dict
+    >>> from cdpr_core.robot import robot_from_dict
     >>> rob = robot_from_dict(dict(name="sq", dof=2, base_anchors=[[0, 0], [1, 0], [1, 1],
     ...     [0, 1]], f_min=1, f_max=10, mass=1))
     >>> initial_state(rob, [0.5, 0.5]).intact

@@ -115,7 +115,7 @@ def structure_matrix(robot: RobotModel, x: FloatArray, min_length: float = 1e-9)
 
     Raises SingularPoseError when a cable is shorter than ``min_length`` [m].
 
-    >>> from cdpr_force_node.robot import robot_from_dict
+    >>> from cdpr_core.robot import robot_from_dict
     >>> rob = robot_from_dict(dict(name="sq", dof=2, base_anchors=[[0, 0], [1, 0], [1, 1],
     ...     [0, 1]], f_min=1, f_max=10, mass=1))
     >>> np.round(structure_matrix(rob, np.array([0.5, 0.5])), 4)

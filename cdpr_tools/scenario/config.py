@@ -26,7 +26,7 @@ required)::
     paper: {...}                       # free mapping: the paper's numbers, for reports
 
 Unknown keys, wrong sizes and a missing or unreadable robot raise
-:class:`cdpr_force_node.errors.ConfigError` with the offending key in the message.
+:class:`cdpr_core.errors.ConfigError` with the offending key in the message.
 """
 
 from __future__ import annotations
@@ -39,10 +39,10 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from cdpr_force_node.distribution import FeasibleMethod, Method
-from cdpr_force_node.errors import ConfigError
-from cdpr_force_node.robot import RobotModel, load_robot, read_yaml
-from cdpr_force_node.wrench import FieldGains
+from cdpr_core.distribution import FeasibleMethod, Method
+from cdpr_core.errors import ConfigError
+from cdpr_core.robot import RobotModel, load_robot, read_yaml
+from cdpr_core.wrench import FieldGains
 
 __all__ = [
     "REPO_ROOT",
@@ -54,7 +54,7 @@ __all__ = [
 
 FloatArray = NDArray[np.float64]
 
-REPO_ROOT = Path(__file__).resolve().parents[1]
+REPO_ROOT = Path(__file__).resolve().parents[2]
 
 _KEYS = {
     "name",

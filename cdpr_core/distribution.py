@@ -178,7 +178,7 @@ def nearest_corner(
     -------
     (m,) forces in [f_min, f_max]: the d^-p weighted mean of the box corners. If corners lie
     on S they get all the weight (their mean). For m <= n or a singular A^T, distances are
-    taken to the least-squares solution set (see cdpr_force_node.nearest_corner).
+    taken to the least-squares solution set (see cdpr_core.nearest_corner).
 
     >>> AT = np.array([[1.0, -1.0]])           # one DOF, two opposing cables
     >>> nearest_corner(AT, np.array([-5.0]), 0.0, 10.0, p=2.0)  # wants +5 N: cable 0 pulls

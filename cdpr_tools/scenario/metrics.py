@@ -21,9 +21,9 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from cdpr_force_node.distribution import Producer
+from cdpr_core.distribution import Producer
 
-from .scenario_run import ScenarioResult
+from .run import ScenarioResult
 
 __all__ = [
     "bounds_check",
