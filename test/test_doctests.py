@@ -13,6 +13,7 @@ MODULES = [
     "cdpr_core.nearest_corner",
     "cdpr_core.distribution",
     "cdpr_core.wrench",
+    "cdpr_core.dynamics",  # moved from cdpr_sim_node: its 11 examples were never run
 ]
 
 
