@@ -1,6 +1,6 @@
 """ROS 2 node ``cdpr_sim_node``: steps the platform dynamics at 1 kHz and publishes its state.
 
-A thin adapter around :mod:`cdpr_sim_node.dynamics` (eq. 4, Euler–Cromer, section 4.1):
+A thin adapter around :mod:`cdpr_core.dynamics` (eq. 4, Euler–Cromer, section 4.1):
 
 * subscribes ``SETPOINT`` (cdpr_msgs/WinchSetpoint): the latest valid forces are applied
   (zero-order hold); a malformed message is dropped with a throttled warning;
@@ -48,24 +48,7 @@ from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import UInt16
 
-from cdpr_force_node import rt_io
-from cdpr_force_node.errors import CdprError, ConfigError
-from cdpr_force_node.robot import RobotModel, load_robot, resolve_robot_file
-from cdpr_force_node.rt_io import SimIo
-from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
-from cdpr_tools.affinity import check_cpus, name_thread, pin_process
-from cdpr_tools.conditions import Condition
-from cdpr_tools.ros_params import ParamSpec, check_value
-from cdpr_tools.topics import (
-    CABLE_BREAK,
-    DIAGNOSTICS,
-    REALTIME_QOS,
-    REQUEST_BREAK,
-    SETPOINT,
-    STATE,
-)
-
-from .dynamics import (
+from cdpr_core.dynamics import (
     SimState,
     angular_kinematics,
     braked_step,
@@ -73,6 +56,22 @@ from .dynamics import (
     euler_cromer_step,
     initial_state,
     quaternion_from_rpy,
+)
+from cdpr_core.errors import CdprError, ConfigError
+from cdpr_core.robot import RobotModel, load_robot, resolve_robot_file
+from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
+from cdpr_ros_common import rt_io
+from cdpr_ros_common.conditions import Condition
+from cdpr_ros_common.realtime import check_cpus, name_thread, pin_process
+from cdpr_ros_common.ros_params import ParamSpec, check_value
+from cdpr_ros_common.rt_io import SimIo
+from cdpr_ros_common.topics import (
+    CABLE_BREAK,
+    DIAGNOSTICS,
+    REALTIME_QOS,
+    REQUEST_BREAK,
+    SETPOINT,
+    STATE,
 )
 
 __all__ = ["PARAMS", "ParamSpec", "Params", "SimNode", "check_params", "main"]

@@ -8,11 +8,13 @@ import importlib
 import pytest
 
 MODULES = [
-    "cdpr_force_node.geometry",
-    "cdpr_force_node.solution_space",
-    "cdpr_force_node.nearest_corner",
-    "cdpr_force_node.distribution",
-    "cdpr_force_node.wrench",
+    "cdpr_core.geometry",
+    "cdpr_core.solution_space",
+    "cdpr_core.nearest_corner",
+    "cdpr_core.distribution",
+    "cdpr_core.wrench",
+    "cdpr_core.dynamics",  # moved from cdpr_sim_node: its 11 examples were never run
+    "cdpr_ros_common.conditions",
 ]
 
 

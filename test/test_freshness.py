@@ -39,9 +39,9 @@ from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
 from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 
-from cdpr_force_node.robot import load_robot, resolve_robot_file
+from cdpr_core.robot import load_robot, resolve_robot_file
 from cdpr_msgs.msg import PlatformState, WinchSetpoint
-from cdpr_tools import topics
+from cdpr_ros_common import topics
 from cdpr_tools.procs import ROOT, NodeProcess
 
 pytestmark = [pytest.mark.ros, pytest.mark.slow]
