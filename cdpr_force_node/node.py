@@ -11,7 +11,6 @@ from __future__ import annotations
 import array
 import math
 import os
-import signal
 import sys
 import threading
 import time
@@ -42,10 +41,12 @@ from cdpr_ros_common.realtime import (
     pin_thread,
     set_fifo,
 )
-from cdpr_ros_common.ros_params import check_value, declare_params
+from cdpr_ros_common.ros_params import declare_params
 from cdpr_ros_common.rt_io import RtIo, RtIoError
+from cdpr_ros_common.stop_signals import StopSignals
 
-from .params import FORCE_PARAMS, ForceParams, make_distributor, robot_defaults
+from .loop_timing import LoopStats, PhaseLock
+from .params import FORCE_PARAMS, ForceParams, check_values, make_distributor, robot_defaults
 
 __all__ = ["ForceNode", "PhaseLock", "check_values", "main", "pose_from_state"]
 
@@ -83,25 +84,6 @@ def pose_from_state(msg: PlatformState, robot: RobotModel) -> tuple[np.ndarray, 
     return x, xd
 
 
-def check_values(values: dict[str, Any], robot: RobotModel, specs: dict) -> str | None:
-    """Why a full set of force-node parameter values is unacceptable, or None."""
-    for name, value in values.items():
-        if name in specs and (reason := check_value(specs[name], value)):
-            return reason
-    if values["f_min"] >= values["f_max"]:
-        return f"f_min ({values['f_min']} N) must be < f_max ({values['f_max']} N)"
-    if len(values["goal_pose"]) != robot.pose_size:
-        return (
-            f"goal_pose needs {robot.pose_size} entries for robot {robot.name} "
-            f"(dof {robot.dof}), got {len(values['goal_pose'])}"
-        )
-    try:
-        make_distributor(robot, ForceParams.from_values(values), set())
-    except (CdprError, ValueError) as err:
-        return str(err)
-    return None
-
-
 # Callbacks are served until this long before a deadline: a state callback (taking and
 # converting a PlatformState) takes ~40 us here.
 _CALLBACK_MARGIN = 150e-6
@@ -111,76 +93,10 @@ _DIAG_PERIOD = 1.0  # s, /diagnostics
 _REANCHOR_S = 1.0  # s without a state: take the next one whatever its stamp
 
 
-class PhaseLock:
-    """Aligns a fixed-period loop with a slower state stream, so that the first cycle
-    after each new state runs ``margin`` seconds after the state arrived.
-
-    A free-running 2 kHz loop on a 1 kHz stream lets a state wait 0..500 us (uniformly)
-    before a cycle picks it up. Each first use measures that wait e; the deadlines then
-    move by a fraction of (margin - e), at most ``max_step`` periods per state, so the
-    period changes by a few microseconds only and a lone late state cannot yank the loop.
-    States that come every cycle (as fast as the loop) leave the phase alone.
-    """
-
-    GAIN = 0.2
-    MAX_STEP = 0.04  # periods per state
-
-    def __init__(self, margin: float) -> None:
-        self.margin = margin
-        self._last = None  # the state of the previous cycle
-        self._new_last_cycle = False
-
-    def shift(self, state: tuple | None, t_cycle: float, period: float) -> float:
-        """Deadline shift [s] after a cycle at t_cycle (monotonic) that used ``state``
-        (the force node's latest_state tuple; state[3] is its arrival time).
-
-        # called from the 2 kHz tick
-        """
-        new = state is not None and state is not self._last
-        fast = new and self._new_last_cycle  # a new state in consecutive cycles
-        self._last, self._new_last_cycle = state, new
-        if not new or fast or self.margin <= 0.0:
-            return 0.0
-        wait = t_cycle - state[3]
-        if not 0.0 <= wait <= period:
-            return 0.0  # a state that waited longer than a period is not ours to fix
-        step = self.GAIN * (self.margin - wait)
-        limit = self.MAX_STEP * period
-        return min(max(step, -limit), limit)
-
-
 class _Snapshot(NamedTuple):
     params: ForceParams
     distributor: ForceDistributor
     generation: int  # counts accepted parameter changes; published with every setpoint
-
-
-class _Stats:
-    """Loop timing statistics, written by the tick, read by /diagnostics (in thread mode
-    the loop thread itself between two cycles, else an executor timer)."""
-
-    def __init__(self) -> None:
-        self.cycles = 0
-        self.late = 0
-        self.last_t = 0.0
-        self.window_start = time.monotonic()
-        self.window_cycles = 0
-        self.max_period = 0.0
-        self.compute_sum = 0.0
-        # The C wait only (compiled I/O, thread loop): how far past its deadline the wait
-        # returned (the OS did not run the loop: a preempted vCPU, an interrupt) and how
-        # long the loop then waited for the GIL (another thread of this process).
-        self.c_wait = False
-        self.max_wake_late = 0.0
-        self.max_gil_wait = 0.0
-        # Freshness by content: states that came older than the newest one seen (never
-        # used), of those or of the rest the stale ones (beyond stale_timeout), and the
-        # largest source age (now - DDS source timestamp) of a state taken, per window.
-        self.older_states = 0
-        self.stale_states = 0
-        self.window_older = 0
-        self.window_stale = 0
-        self.max_state_age = 0.0
 
 
 class ForceNode(Node):
@@ -211,7 +127,7 @@ class ForceNode(Node):
         self._pending_breaks: list[int] = []
         # (x, x_dot, (stamp sec, nanosec), rx_monotonic, intact, source_time_ns)
         self.latest_state: tuple | None = None
-        self._stats = _Stats()
+        self._stats = LoopStats()
         # The 2 kHz loop sees each 1 kHz state twice: the forces of a state are computed once.
         self._cache: tuple | None = None
         self._tick_state: tuple | None = None  # the state the last cycle used
@@ -741,49 +657,9 @@ class ForceNode(Node):
         st.window_older = st.window_stale = 0
 
 
-_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
-
-
-class _StopSignals:
-    """SIGINT/SIGTERM for a node whose main thread waits in C: rclpy's own handler shuts the
-    context down at once, before the loop has stopped, so what the publisher ring still
-    held could not be published. Here any thread that receives the signal writes it to a
-    pipe (CPython's C handler, ``signal.set_wakeup_fd``), and a thread reading the pipe
-    stops the node in order: loop, ring, context. Main thread only (the signal module's
-    rule)."""
-
-    def __init__(self) -> None:
-        self._read, self._write = os.pipe()
-        os.set_blocking(self._write, False)
-        self._old_fd = signal.set_wakeup_fd(self._write)
-        self._old = {s: signal.signal(s, lambda *_: None) for s in _STOP_SIGNALS}
-        self._done = False
-        self._thread: threading.Thread | None = None
-
-    def watch(self, node: ForceNode) -> None:
-        def wait() -> None:
-            os.read(self._read, 1)
-            if not self._done:
-                node.request_stop()
-
-        self._thread = threading.Thread(target=wait, name="cdpr_stop_signal", daemon=True)
-        self._thread.start()
-
-    def close(self) -> None:
-        self._done = True
-        os.write(self._write, b"\0")  # ends the reader if no signal came
-        if self._thread is not None:
-            self._thread.join(1.0)
-        signal.set_wakeup_fd(self._old_fd)
-        for sig, handler in self._old.items():
-            signal.signal(sig, handler)
-        os.close(self._read)
-        os.close(self._write)
-
-
 def main(args: list[str] | None = None) -> int:
     rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
-    stop = _StopSignals() if threading.current_thread() is threading.main_thread() else None
+    stop = StopSignals() if threading.current_thread() is threading.main_thread() else None
     node = None
     code = 0
     try:
@@ -793,7 +669,7 @@ def main(args: list[str] | None = None) -> int:
             rclpy.logging.get_logger("cdpr_force_node").fatal(f"bad configuration: {err}")
             return 2
         if stop is not None:
-            stop.watch(node)
+            stop.watch(node.request_stop)
         kind = node.get_parameter("executor").value
         if kind == "auto":
             kind = "events" if node.get_parameter("loop_mode").value == "inline" else "single"

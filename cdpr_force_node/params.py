@@ -18,8 +18,10 @@ from cdpr_core.distribution import (
     ForceDistributor,
     Method,
 )
+from cdpr_core.errors import CdprError
 from cdpr_core.robot import RobotModel
 from cdpr_core.wrench import FieldGains
+from cdpr_ros_common.ros_params import check_value
 
 __all__ = [
     "BACKENDS",
@@ -29,6 +31,7 @@ __all__ = [
     "METHODS",
     "RT_IO",
     "ForceParams",
+    "check_values",
 ]
 
 METHODS = tuple(m.value for m in Method)
@@ -209,3 +212,22 @@ def _spec():  # built lazily so the maths package does not import rclpy at impor
 
 
 FORCE_PARAMS = _spec
+
+
+def check_values(values: dict[str, Any], robot: RobotModel, specs: dict) -> str | None:
+    """Why a full set of force-node parameter values is unacceptable, or None."""
+    for name, value in values.items():
+        if name in specs and (reason := check_value(specs[name], value)):
+            return reason
+    if values["f_min"] >= values["f_max"]:
+        return f"f_min ({values['f_min']} N) must be < f_max ({values['f_max']} N)"
+    if len(values["goal_pose"]) != robot.pose_size:
+        return (
+            f"goal_pose needs {robot.pose_size} entries for robot {robot.name} "
+            f"(dof {robot.dof}), got {len(values['goal_pose'])}"
+        )
+    try:
+        make_distributor(robot, ForceParams.from_values(values), set())
+    except (CdprError, ValueError) as err:
+        return str(err)
+    return None

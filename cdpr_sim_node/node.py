@@ -23,15 +23,13 @@ not: ``break_time`` and ``max_duration`` are measured in motion time (from the r
 
 from __future__ import annotations
 
-import array
 import math
 import os
 import signal
 import threading
 import time
 from collections import deque
-from collections.abc import Callable, Mapping
-from dataclasses import dataclass
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -50,20 +48,18 @@ from std_msgs.msg import UInt16
 
 from cdpr_core.dynamics import (
     SimState,
-    angular_kinematics,
     braked_step,
     break_cable,
     euler_cromer_step,
     initial_state,
-    quaternion_from_rpy,
 )
 from cdpr_core.errors import CdprError, ConfigError
-from cdpr_core.robot import RobotModel, load_robot, resolve_robot_file
+from cdpr_core.robot import RobotModel, resolve_robot_file
 from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
 from cdpr_ros_common import rt_io
 from cdpr_ros_common.conditions import Condition
-from cdpr_ros_common.realtime import check_cpus, name_thread, pin_process
-from cdpr_ros_common.ros_params import ParamSpec, check_value
+from cdpr_ros_common.realtime import name_thread, pin_process
+from cdpr_ros_common.ros_params import ParamSpec
 from cdpr_ros_common.rt_io import SimIo
 from cdpr_ros_common.topics import (
     CABLE_BREAK,
@@ -74,318 +70,28 @@ from cdpr_ros_common.topics import (
     STATE,
 )
 
-__all__ = ["PARAMS", "ParamSpec", "Params", "SimNode", "check_params", "main"]
+from .params import FAULT_REACTIONS, PARAMS, Params, check_params, default_pose, load
+from .state_msg import DRIVE_STATES, fill_state_msg, state_fields
+
+__all__ = [
+    "FAULT_REACTIONS",
+    "PARAMS",
+    "ParamSpec",
+    "Params",
+    "SimNode",
+    "check_params",
+    "fill_state_msg",
+    "main",
+    "state_fields",
+]
 
 FloatArray = NDArray[np.float64]
 
-FAULT_REACTIONS = ("brake", "min_tension", "hold_last")
 _MAX_LAG_S = 0.05  # behind schedule by more than this: give up catching up, re-anchor
 _LOCKSTEP_WARN = 3  # lockstep timeouts per status period that count as repeated
 _WARN_PERIOD_S = 1.0  # throttle of warnings about bad messages
 _STATUS_PERIOD_S = 1.0  # /diagnostics
 _RING_MASK = (1 << 16) - 1  # lateness ring buffer: last 65536 steps
-
-
-# ------------------------------------------------------------------------- parameters
-
-
-PARAMS: tuple[ParamSpec, ...] = (
-    ParamSpec(
-        "robot_file",
-        "string",
-        "",
-        "Robot YAML [path]: absolute, relative to cwd/share/repo, or a name in config/robots; "
-        "empty: the package's paper_r2_frame.yaml",
-        unit="",
-        read_only=True,
-    ),
-    ParamSpec(
-        "initial_pose",
-        "double_array",
-        None,
-        "Initial pose x0 [m, rad]: [x, y] | [x, y, theta] | [x, y, z, roll, pitch, yaw]; "
-        "unset or [] = centre of the robot's workspace box, zero orientation",
-        unit="",
-        read_only=True,
-    ),
-    ParamSpec(
-        "initial_velocity",
-        "double_array",
-        None,
-        "Initial pose rate [m/s, rad/s] (RPY rates for dof 6); unset or [] = at rest",
-        unit="",
-        read_only=True,
-    ),
-    ParamSpec(
-        "step_size",
-        "double",
-        0.001,
-        "Integration step dt [s] (paper section 4.1: 1 ms)",
-        unit="",
-        low=1e-5,
-        high=0.01,
-        read_only=True,
-    ),
-    ParamSpec(
-        "realtime_factor",
-        "double",
-        1.0,
-        "Simulated seconds per wall-clock second [-]; 1.0 = real time",
-        unit="",
-        low=0.01,
-        high=100.0,
-    ),
-    ParamSpec(
-        "break_time",
-        "double",
-        -1.0,
-        "Scheduled break of cable break_cable at this motion time [s] (from the release of "
-        "the hold); fires once; negative = never",
-        unit="",
-        low=-1.0e9,
-        high=1.0e9,
-    ),
-    ParamSpec(
-        "break_cable",
-        "int",
-        1,
-        "Zero-based index of the cable of the scheduled break [-]",
-        unit="",
-        low=0,
-        high=65535,
-    ),
-    ParamSpec(
-        "publish_every",
-        "int",
-        1,
-        "Publish the platform state every this many steps [-]",
-        unit="",
-        low=1,
-        high=10000,
-    ),
-    ParamSpec(
-        "max_duration",
-        "double",
-        0.0,
-        "Stop the node after this much simulated motion time (after the hold) [s]; 0 = run forever",
-        unit="",
-        low=0.0,
-        high=1.0e9,
-    ),
-    ParamSpec(
-        "hold_timeout",
-        "double",
-        0.0,
-        "Give up (exit code 3) if no controller setpoint came within this many "
-        "steps' worth of time [s]; 0 = wait forever",
-        unit="",
-        low=0.0,
-        high=1.0e9,
-        read_only=True,
-    ),
-    ParamSpec(
-        "hold_until_first_setpoint",
-        "bool",
-        True,
-        "Hold the platform fixed until the first valid setpoint that is not a safe hold "
-        "(true) or hang it in f_min "
-        "of the intact cables (false) [-]",
-        unit="",
-        read_only=True,
-    ),
-    ParamSpec(
-        "wait_for_subscribers",
-        "int",
-        0,
-        "Keep holding until this many subscribers (controller, recorder, ...) are matched on "
-        "the platform state topic, so none of them misses the start of the motion [-]",
-        unit="",
-        low=0,
-        high=100,
-        read_only=True,
-    ),
-    ParamSpec(
-        "lockstep_timeout",
-        "double",
-        0.0,
-        "Lockstep with the controller: after publishing a state, wait up to this long for "
-        "the setpoint computed from it before the next step (as Gazebo/PX4 SITL lockstep; "
-        "the sim then runs at most real time and a late controller cannot destabilise it) "
-        "[s]; 0 = free-running real time",
-        unit="",
-        low=0.0,
-        high=10.0,
-        read_only=True,
-    ),
-    ParamSpec(
-        "max_command_age",
-        "double",
-        0.02,
-        "A setpoint is applied only while the state it was computed from is at most this "
-        "much simulated time older than the state the step starts from; older ones are "
-        "counted as stale and never applied, and a held setpoint that ages beyond it trips "
-        "the drive watchdog [s]",
-        unit="",
-        low=0.0,
-        high=10.0,
-        low_open=True,
-    ),
-    ParamSpec(
-        "command_timeout",
-        "double",
-        0.025,
-        "Drive watchdog: no fresh setpoint for this long (wall clock, stretched by "
-        "1/realtime_factor below real time) -> fault_reaction until fresh setpoints return; "
-        "a lockstep wait ends at this deadline [s]",
-        unit="",
-        low=0.0,
-        high=10.0,
-        low_open=True,
-    ),
-    ParamSpec(
-        "fault_reaction",
-        "string",
-        "brake",
-        "What the drives do when the watchdog trips: 'brake' (drums locked, cable lengths "
-        "frozen: the platform is held where it is), 'min_tension' (f_min on the intact "
-        "cables), 'hold_last' (keep applying the last setpoint) [-]",
-        unit="",
-        choices=FAULT_REACTIONS,
-    ),
-    ParamSpec(
-        "fifo_priority",
-        "int",
-        0,
-        "SCHED_FIFO priority of the stepping thread (0: normal scheduling; needs rtprio "
-        "rights, falls back with a warning) [-]",
-        unit="",
-        low=0,
-        high=99,
-        read_only=True,
-    ),
-    ParamSpec(
-        "cpu_affinity",
-        "int_array",
-        None,
-        "CPUs of the node's threads (stepping thread, executor, middleware); unset: all CPUs [-]",
-        unit="",
-        read_only=True,
-        check=check_cpus,
-    ),
-    ParamSpec(
-        "rt_io",
-        "string",
-        "auto",
-        "How the stepping thread gets setpoints and publishes states: 'compiled' (the force "
-        "node's csrc/rt_io.c on the rcl handles: it takes the newest setpoint itself each "
-        "step, no 2 kHz Python callback), 'rclpy' (message objects, a subscription "
-        "callback), 'auto' (compiled when built) [-]",
-        unit="",
-        choices=("auto", "compiled", "rclpy"),
-        read_only=True,
-    ),
-    ParamSpec(
-        "frame_id",
-        "string",
-        "base",
-        "header.frame_id of published messages, the base frame B [-]",
-        unit="",
-        read_only=True,
-    ),
-)
-_SPECS = {s.name: s for s in PARAMS}
-
-
-@dataclass(frozen=True)
-class Params:
-    """Validated parameter values the stepping thread reads (swapped in whole)."""
-
-    robot_file: str
-    initial_pose: tuple[float, ...]
-    initial_velocity: tuple[float, ...]
-    step_size: float
-    realtime_factor: float
-    break_time: float
-    break_cable: int
-    publish_every: int
-    max_duration: float
-    hold_timeout: float
-    hold_until_first_setpoint: bool
-    wait_for_subscribers: int
-    lockstep_timeout: float
-    max_command_age: float
-    command_timeout: float
-    fault_reaction: str
-    fifo_priority: int
-    cpu_affinity: tuple[int, ...] | None
-    rt_io: str
-    frame_id: str
-
-    @classmethod
-    def from_values(cls, values: Mapping[str, Any]) -> Params:
-        return cls(
-            **{
-                k: (tuple(v) if isinstance(v, list | tuple | array.array) else v)
-                for k, v in values.items()
-            }
-        )
-
-
-def default_pose(robot: RobotModel) -> FloatArray:
-    """Centre of the robot's workspace box (else of its base anchors), zero orientation."""
-    centre = robot.workspace.mean(axis=1) if robot.workspace is not None else robot.b.mean(axis=0)
-    x = np.zeros(robot.pose_size)
-    x[: centre.size] = centre
-    return x
-
-
-def _check_vector(value: Any, robot: RobotModel, what: str, pose: bool) -> str | None:
-    if value is None or len(value) == 0:
-        return None
-    arr = np.asarray(value, dtype=float)
-    if arr.shape != (robot.pose_size,):
-        return (
-            f"{what} has {arr.size} entries; robot {robot.name} (dof {robot.dof}) "
-            f"needs {robot.pose_size}"
-        )
-    if not np.all(np.isfinite(arr)):
-        return f"{what} contains NaN or Inf: {list(arr)}"
-    if pose:
-        try:
-            initial_state(robot, arr)
-        except CdprError as err:
-            return f"{what} {list(arr)} is not a valid pose: {err}"
-    return None
-
-
-def check_params(values: Mapping[str, Any], robot: RobotModel | None) -> str | None:
-    """Reason why these parameter values are invalid, or None. Checks only the given keys.
-
-    Ranges come from the spec table (rclpy enforces them too; this keeps the check complete
-    for callers without rclpy, e.g. a params-file linter);
-    array sizes and the cable index are checked against ``robot`` when it is known.
-    """
-    for name, value in values.items():
-        spec = _SPECS.get(name)
-        if spec is None:
-            return f"unknown parameter '{name}'"
-        if reason := check_value(spec, value):
-            return reason
-    if robot is None:
-        return None
-    for name, pose in (("initial_pose", True), ("initial_velocity", False)):
-        if name in values and (reason := _check_vector(values[name], robot, name, pose)):
-            return reason
-    if "break_cable" in values and not 0 <= values["break_cable"] < robot.m:
-        return (
-            f"break_cable = {values['break_cable']} is unknown: robot {robot.name} has "
-            f"cables 0 .. {robot.m - 1}"
-        )
-    return None
-
-
-def _load(value: str) -> RobotModel:
-    return load_robot(resolve_robot_file(value))
 
 
 # ------------------------------------------------------------------------- the node
@@ -489,7 +195,7 @@ class SimNode(Node):
         robot = self._robot
         if "robot_file" in candidate:
             try:
-                robot = _load(candidate["robot_file"])
+                robot = load(candidate["robot_file"])
             except ConfigError as err:
                 return SetParametersResult(successful=False, reason=str(err))
         merged = {**self._values, **candidate}
@@ -501,7 +207,7 @@ class SimNode(Node):
         for p in params:
             self._values[p.name] = p.value
             if p.name == "robot_file":
-                self._robot = _load(p.value)
+                self._robot = load(p.value)
         if hasattr(self, "rt_params"):
             self.rt_params = Params.from_values(self._values)
 
@@ -800,7 +506,7 @@ class SimNode(Node):
             status.level = DiagnosticStatus.OK
             status.message = "waiting for the first setpoint" if self._command is None else "ok"
         status.values = [
-            KeyValue(key="drive_state", value=_DRIVE_STATES[self._drive_state]),
+            KeyValue(key="drive_state", value=DRIVE_STATES[self._drive_state]),
             KeyValue(key="max_command_age_s", value=f"{win['max_age']:.6f}"),
             KeyValue(key="stale_setpoints", value=str(self._stale_setpoints)),
             KeyValue(key="older_setpoints", value=str(self._older_setpoints)),
@@ -833,63 +539,6 @@ class SimNode(Node):
                 "late_max": float(late.max()),
             }
         return stats
-
-
-def state_fields(robot: RobotModel, state: SimState) -> dict[str, Any]:
-    """The vectors of a PlatformState [SI]: r, q (x, y, z, w), v, omega, a, omega_dot,
-    rpy, rpy_rate (planar: z = 0, quaternion from theta)."""
-    x, v, a = state.x, state.x_dot, state.x_ddot
-    if robot.dof == 6:
-        r, rd, rdd, rpy, rpy_rate = x[:3], v[:3], a[:3], x[3:], v[3:]
-    else:
-        r, rd, rdd = (*x[:2], 0.0), (*v[:2], 0.0), (*a[:2], 0.0)
-        theta, theta_dot = (x[2], v[2]) if robot.dof == 3 else (0.0, 0.0)
-        rpy, rpy_rate = (0.0, 0.0, theta), (0.0, 0.0, theta_dot)
-    omega, omega_dot = angular_kinematics(robot, state)
-    return dict(
-        r=r, q=quaternion_from_rpy(*rpy), v=rd, omega=omega, a=rdd, omega_dot=omega_dot,
-        rpy=rpy, rpy_rate=rpy_rate,
-    )  # fmt: skip
-
-
-_DRIVE_STATES = {
-    PlatformState.DRIVE_WAITING: "waiting",
-    PlatformState.DRIVE_ACTIVE: "active",
-    PlatformState.DRIVE_FAULT: "fault",
-}
-
-
-def fill_state_msg(
-    msg: PlatformState,
-    robot: RobotModel,
-    state: SimState,
-    step: int,
-    stamp_ns: int,
-    command_age: float = -1.0,
-    drive_state: int = PlatformState.DRIVE_WAITING,
-) -> None:
-    """Write ``state`` into a PlatformState (the fields of state_fields, and the drive
-    side: the applied setpoint's age [s], -1 for none, and the DRIVE_* state)."""
-    msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
-    f = state_fields(robot, state)
-    _set_xyz(msg.pose.position, f["r"])
-    q = msg.pose.orientation
-    q.x, q.y, q.z, q.w = (float(c) for c in f["q"])
-    _set_xyz(msg.twist.linear, f["v"])
-    _set_xyz(msg.twist.angular, f["omega"])
-    _set_xyz(msg.accel.linear, f["a"])
-    _set_xyz(msg.accel.angular, f["omega_dot"])
-    msg.rpy = array.array("d", map(float, f["rpy"]))
-    msg.rpy_rate = array.array("d", map(float, f["rpy_rate"]))
-    msg.cable_intact = state.intact.tolist()
-    msg.applied_forces = array.array("d", state.applied_forces.tobytes())
-    msg.step = step
-    msg.command_age = float(command_age)
-    msg.drive_state = int(drive_state)
-
-
-def _set_xyz(vec: Any, values: Any) -> None:
-    vec.x, vec.y, vec.z = float(values[0]), float(values[1]), float(values[2])
 
 
 # ------------------------------------------------------------------------- main

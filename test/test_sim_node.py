@@ -170,7 +170,7 @@ def test_spec_table_covers_params_and_documents_units() -> None:
 
 
 def test_check_params_reasons() -> None:
-    from cdpr_sim_node.node import _load
+    from cdpr_sim_node.params import load as _load
 
     robot = _load("paper_r2_frame")
     assert check_params({"break_cable": 4, "initial_pose": [0.35, 0.8]}, robot) is None
