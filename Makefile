@@ -3,7 +3,7 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh
 PY_SRC := cdpr_force_node cdpr_sim_node cdpr_tools bench test launch
 
-.PHONY: setup demo test lint format bench bench-kernel bench-loop bench-wakeup bench-late bench-trace results clean
+.PHONY: setup demo test lint format bench bench-kernel bench-loop bench-wakeup bench-late bench-trace bench-stress results clean
 
 setup:
 	@bash scripts/setup.sh
@@ -36,6 +36,9 @@ bench-late: setup
 
 bench-trace: setup  # root: ftrace on the loop's CPU
 	@$(ENV) && python bench/trace_late.py
+
+bench-stress: setup  # ~11 min: 600 s with 2 CPU hogs and random slow extra subscribers
+	@$(ENV) && python bench/stress_freshness.py $(STRESS_ARGS)
 
 SC = $(ENV) && python -m cdpr_tools.scenario
 FIG = --fig-dir docs/figures
