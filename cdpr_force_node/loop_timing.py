@@ -74,4 +74,5 @@ class LoopStats:
         self.stale_states = 0
         self.window_older = 0
         self.window_stale = 0
+        self.window_stale_episodes = 0  # stale episodes counted up to the last report
         self.max_state_age = 0.0

@@ -613,8 +613,13 @@ class ForceNode(Node):
             f"a state was {st.max_state_age * 1e3:.1f} ms old when taken "
             f"(stale_timeout {timeout * 1e3:.0f} ms)",
         )
-        if self._stale:
-            status.level, status.message = DiagnosticStatus.WARN, "stale state: holding f_min"
+        stale_episodes = self._stale_cond.episodes - st.window_stale_episodes
+        st.window_stale_episodes = self._stale_cond.episodes
+        if self._stale or stale_episodes:  # latched for the period, as the sim's faults
+            status.level, status.message = DiagnosticStatus.WARN, (
+                "stale state: holding f_min" if self._stale
+                else f"stale state: held f_min {stale_episodes} times in {span:.1f} s"
+            )  # fmt: skip
         elif old or lag:
             status.level = DiagnosticStatus.WARN
             conds = (self._old_cond, self._lag_cond)

@@ -128,7 +128,9 @@ class SimNode(Node):
         self._drive_state = PlatformState.DRIVE_WAITING
         self._stale_setpoints = 0  # computed from states older than max_command_age
         self._older_setpoints = 0  # answers to older states than the held one's
-        self._window = {"stale": 0, "misses": 0, "max_age": 0.0, "t": time.monotonic()}
+        self._window = {
+            "stale": 0, "misses": 0, "faults": 0, "max_age": 0.0, "t": time.monotonic()
+        }  # fmt: skip
         log = self.get_logger()
         self._fault = Condition("drive watchdog tripped", log, "error")
         self._stale_cond = Condition("stale setpoints", log)
@@ -492,10 +494,19 @@ class SimNode(Node):
             f"{p.lockstep_timeout * 1e3:.0f} ms)",
         )
         status = DiagnosticStatus(name="cdpr_sim_node: drives", hardware_id=self.robot.name)
-        if self._fault.active:
+        faults = self._fault.episodes - win["faults"]
+        if self._fault.active or faults:
+            # latched for the period: a fault that came and went between two reports
+            # is still an ERROR (a 1 s snapshot showed 41 of 472 in a stress run)
             status.level = DiagnosticStatus.ERROR
+            now_text = (
+                f"active for {max(now - self._fault.since, 0.0):.1f} s"
+                if (self._fault.active)
+                else "ended"
+            )
             status.message = (
-                f"{self._fault.what} {now - self._fault.since:.1f} s ago: {self._fault.detail}"
+                f"{self._fault.what} ({faults} times in {span:.1f} s, {now_text}): "
+                f"{self._fault.detail}"
             )
         elif self._stale_cond.active or self._miss_cond.active:
             status.level = DiagnosticStatus.WARN
@@ -515,7 +526,10 @@ class SimNode(Node):
             KeyValue(key="watchdog_faults", value=str(self._fault.episodes)),
             KeyValue(key="steps", value=str(self.step)),
         ]
-        win.update(stale=self._stale_setpoints, misses=self._lockstep_misses, max_age=0.0, t=now)
+        win.update(
+            stale=self._stale_setpoints, misses=self._lockstep_misses,
+            faults=self._fault.episodes, max_age=0.0, t=now,
+        )  # fmt: skip
         arr = DiagnosticArray(status=[status])
         arr.header.stamp = self.get_clock().now().to_msg()
         self._pub_diag.publish(arr)
