@@ -14,6 +14,17 @@ A robot file (``config/robots/*.yaml``) has these keys (SI units)::
     inertia: 0.01                 # [kg m^2]: scalar I_zz for dof 3, 3x3 tensor (frame P) for dof 6
     gravity: [0.0, -9.81]         # [m/s^2] in frame B, length 2 (planar) or 3 (spatial)
     workspace: [[xmin, xmax], [ymin, ymax]]  # optional: box used for workspace maps [m]
+    winches:                      # optional: one entry per cable, or defaults + cables
+      defaults: {drum_radius: 0.04, sign: 1, tension_source: drum_torque}
+      cables:
+        - {joint: winch_0, length_at_zero: 0.7071}   # [m] cable length at joint position 0
+        - ...
+
+A winch entry has ``joint`` (the ros2_control joint name), ``drum_radius`` [m] or
+``length_per_rad`` [m/rad] (exactly one: cable length paid out per radian of the joint),
+``length_at_zero`` [m], ``sign`` (default +1: a positive joint rotation lengthens the cable, -1:
+shortens it) and ``tension_source`` (default ``drum_torque``: the joint effort is the drive torque
+[N m]; ``load_cell``: the joint effort is the measured cable force [N]). See :class:`Winch`.
 """
 
 from __future__ import annotations
@@ -29,7 +40,17 @@ from numpy.typing import NDArray
 
 from .errors import ConfigError
 
-__all__ = ["POSE_SIZE", "RobotModel", "load_robot", "robot_from_dict"]
+__all__ = [
+    "POSE_SIZE",
+    "TENSION_SOURCES",
+    "RobotModel",
+    "Winch",
+    "cable_length_from_joint",
+    "joint_from_cable_length",
+    "load_robot",
+    "robot_from_dict",
+    "tension_from_effort",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -49,7 +70,38 @@ _KEYS = {
     "gravity",
     "workspace",
     "assumption",
+    "winches",
 }
+TENSION_SOURCES = ("drum_torque", "load_cell")
+_WINCH_KEYS = {"joint", "drum_radius", "length_per_rad", "length_at_zero", "sign", "tension_source"}
+
+
+@dataclass(frozen=True)
+class Winch:
+    """The drive of one cable: joint position q [rad] <-> cable length l [m].
+
+    l = length_at_zero + sign * length_per_rad * q (a drum of radius r pays out r per
+    radian, so length_per_rad = r; the helix pitch of the groove is neglected).
+
+    Attributes
+    ----------
+    joint : str
+        ros2_control joint name.
+    length_per_rad : float
+        Cable length paid out per radian of the joint [m/rad], > 0.
+    length_at_zero : float
+        Cable length at joint position 0 [m].
+    sign : int
+        +1 if a positive joint rotation lengthens the cable, -1 if it shortens it.
+    tension_source : str
+        ``drum_torque`` (effort = drive torque [N m]) or ``load_cell`` (effort = force [N]).
+    """
+
+    joint: str
+    length_per_rad: float
+    length_at_zero: float
+    sign: int
+    tension_source: str
 
 
 @dataclass(frozen=True)
@@ -87,6 +139,7 @@ class RobotModel:
     gravity: FloatArray
     workspace: FloatArray | None = None
     meta: Mapping[str, str] = field(default_factory=dict)
+    winches: tuple[Winch, ...] | None = None
 
     @property
     def m(self) -> int:
@@ -110,8 +163,14 @@ class RobotModel:
     def subset(self, cables: list[int]) -> RobotModel:
         """Copy of the robot keeping only the listed cables (in that order)."""
         idx = np.asarray(cables, dtype=int)
+        winches = None if self.winches is None else tuple(self.winches[i] for i in idx)
         return replace(
-            self, b=self.b[idx], p=self.p[idx], f_min=self.f_min[idx], f_max=self.f_max[idx]
+            self,
+            b=self.b[idx],
+            p=self.p[idx],
+            f_min=self.f_min[idx],
+            f_max=self.f_max[idx],
+            winches=winches,
         )
 
 
@@ -195,8 +254,9 @@ def robot_from_dict(data: Any) -> RobotModel:
     ws = data.get("workspace")
     workspace = None if ws is None else _matrix(ws, "workspace", 2)
     meta = {k: str(data[k]) for k in ("description", "source", "assumption") if k in data}
+    winches = winches_from_yaml(data.get("winches"), m)
     return RobotModel(
-        str(data["name"]), int(dof), b, p, lo, hi, mass, inertia, gravity, workspace, meta
+        str(data["name"]), int(dof), b, p, lo, hi, mass, inertia, gravity, workspace, meta, winches
     )
 
 
@@ -282,3 +342,121 @@ def _check_coincident(b: FloatArray, p: FloatArray, tol: float = 1e-9) -> None:
                 raise ConfigError(
                     f"'base_anchors'/'platform_anchors': cables {i} and {j} are coincident"
                 )
+
+
+def cable_length_from_joint(winch: Winch, q: float) -> float:
+    """Cable length l = l_0 + sign * length_per_rad * q [m] of joint position q [rad].
+
+    >>> w = Winch("winch_0", 0.04, 1.0, -1, "drum_torque")
+    >>> round(cable_length_from_joint(w, 2.5), 12)
+    0.9
+    """
+    return winch.length_at_zero + winch.sign * winch.length_per_rad * q
+
+
+def joint_from_cable_length(winch: Winch, length: float) -> float:
+    """Joint position q = sign * (l - l_0) / length_per_rad [rad] of cable length l [m].
+
+    >>> w = Winch("winch_0", 0.04, 1.0, -1, "drum_torque")
+    >>> round(joint_from_cable_length(w, 0.9), 12)
+    2.5
+    """
+    return winch.sign * (length - winch.length_at_zero) / winch.length_per_rad
+
+
+def tension_from_effort(winch: Winch, effort: float) -> float:
+    """Cable tension f [N] from the joint effort.
+
+    ``load_cell``: f = effort [N]. ``drum_torque``: the drive torque tau [N m] holds the
+    cable statically, and by virtual work tau dq + f dl = 0 with dl = sign *
+    length_per_rad * dq, so f = -sign * tau / length_per_rad (a drive holding a cable whose
+    sign is +1 pulls it in with a negative torque).
+
+    >>> w = Winch("winch_0", 0.04, 1.0, 1, "drum_torque")
+    >>> round(tension_from_effort(w, -2.0), 12)
+    50.0
+    """
+    if winch.tension_source == "load_cell":
+        return effort
+    return -winch.sign * effort / winch.length_per_rad
+
+
+def winches_from_yaml(value: Any, m: int) -> tuple[Winch, ...] | None:
+    """The validated ``winches`` section: a list of m entries, or ``{defaults, cables}``
+    where each of the m ``cables`` entries overrides the ``defaults``. None if absent."""
+    if value is None:
+        return None
+    defaults: Mapping[str, Any] = {}
+    entries = value
+    if isinstance(value, Mapping):
+        extra = sorted(set(value) - {"defaults", "cables"})
+        if extra or "cables" not in value:
+            got = extra or sorted(value)
+            raise ConfigError(f"'winches' must be a list or a mapping {{defaults, cables}}: {got}")
+        defaults = value.get("defaults") or {}
+        entries = value["cables"]
+        if not isinstance(defaults, Mapping):
+            raise ConfigError("'winches.defaults' must be a mapping")
+    if not isinstance(entries, list) or len(entries) != m:
+        n = len(entries) if isinstance(entries, list) else type(entries).__name__
+        raise ConfigError(f"'winches' must have one entry per cable ({m}), got {n}")
+    winches = tuple(_winch(_merged(defaults, _entry(e, i)), i) for i, e in enumerate(entries))
+    joints = [w.joint for w in winches]
+    dup = sorted({j for j in joints if joints.count(j) > 1})
+    if dup:
+        raise ConfigError(f"'winches': joint name(s) {dup} used by more than one cable")
+    return winches
+
+
+def _merged(defaults: Mapping[str, Any], entry: Mapping[str, Any]) -> dict[str, Any]:
+    """defaults overridden by entry; a cable's drum_radius or length_per_rad replaces both."""
+    merged = dict(defaults)
+    if "drum_radius" in entry or "length_per_rad" in entry:
+        merged.pop("drum_radius", None)
+        merged.pop("length_per_rad", None)
+    merged.update(entry)
+    return merged
+
+
+def _entry(value: Any, i: int) -> Mapping[str, Any]:
+    if not isinstance(value, Mapping):
+        raise ConfigError(f"'winches[{i}]' must be a mapping, got {value!r}")
+    return value
+
+
+def _winch(e: Mapping[str, Any], i: int) -> Winch:
+    key = f"winches[{i}]"
+    unknown = sorted(set(e) - _WINCH_KEYS)
+    if unknown:
+        raise ConfigError(f"'{key}': unknown key(s) {unknown}; allowed: {sorted(_WINCH_KEYS)}")
+    for k in ("joint", "length_at_zero"):
+        if k not in e:
+            raise ConfigError(f"'{key}': missing key '{k}'")
+    if not isinstance(e["joint"], str) or not e["joint"]:
+        raise ConfigError(f"'{key}.joint' must be a non-empty string, got {e['joint']!r}")
+    if ("drum_radius" in e) == ("length_per_rad" in e):
+        raise ConfigError(
+            f"'{key}': give exactly one of 'drum_radius' [m], 'length_per_rad' [m/rad]"
+        )
+    k = "drum_radius" if "drum_radius" in e else "length_per_rad"
+    per_rad = _positive(e[k], f"{key}.{k}")
+    l0 = _finite(e["length_at_zero"], f"{key}.length_at_zero")
+    sign = e.get("sign", 1)
+    if isinstance(sign, bool) or sign not in (1, -1):
+        raise ConfigError(f"'{key}.sign' must be +1 or -1, got {sign!r}")
+    source = e.get("tension_source", "drum_torque")
+    if source not in TENSION_SOURCES:
+        raise ConfigError(
+            f"'{key}.tension_source' must be one of {TENSION_SOURCES}, got {source!r}"
+        )
+    return Winch(e["joint"], per_rad, l0, int(sign), str(source))
+
+
+def _finite(value: Any, key: str) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError) as err:
+        raise ConfigError(f"'{key}' must be a number, got {value!r}") from err
+    if not np.isfinite(v) or isinstance(value, bool):
+        raise ConfigError(f"'{key}' must be a finite number, got {value!r}")
+    return v

@@ -11,7 +11,14 @@ import yaml
 
 from cdpr_core.errors import ConfigError
 from cdpr_core.geometry import structure_matrix
-from cdpr_core.robot import load_robot
+from cdpr_core.robot import (
+    TENSION_SOURCES,
+    Winch,
+    cable_length_from_joint,
+    joint_from_cable_length,
+    load_robot,
+    tension_from_effort,
+)
 
 ROBOT_DIR = Path(__file__).resolve().parents[1] / "config" / "robots"
 SHIPPED = sorted(ROBOT_DIR.glob("*.yaml"))
@@ -253,3 +260,91 @@ WRONG_LIMIT_SHAPES = [
 def test_force_limits_of_wrong_length_fail_naming_the_key(tmp_path, data, key):
     with pytest.raises(ConfigError, match=key):
         load_robot(_write(tmp_path, data))
+
+
+# ---- winches -------------------------------------------------------------------------------
+WINCH_LIST = [
+    {"joint": f"w{i}", "drum_radius": 0.04, "length_at_zero": 0.7, "sign": 1} for i in range(4)
+]
+
+
+@pytest.mark.parametrize("path", SHIPPED, ids=lambda p: p.stem)
+def test_shipped_robot_has_a_winch_per_cable_zeroed_at_the_workspace_centre(path):
+    rob = load_robot(path)
+    assert rob.winches is not None and len(rob.winches) == rob.m
+    assert len({w.joint for w in rob.winches}) == rob.m
+    centre = np.zeros(rob.pose_size)
+    centre[: rob.workspace.shape[0]] = rob.workspace.mean(axis=1)
+    rho = np.linalg.norm(rob.b - centre[: rob.b.shape[1]] - rob.p, axis=1)  # zero rotation
+    for w, length in zip(rob.winches, rho, strict=True):
+        assert abs(w.length_at_zero - length) <= 0.0005
+        assert 0.02 <= w.length_per_rad <= 0.06 and w.tension_source in TENSION_SOURCES
+
+
+def test_subset_keeps_the_winches_of_the_kept_cables():
+    r5 = load_robot(ROBOT_DIR / "paper_r2_frame.yaml")
+    r4 = load_robot(ROBOT_DIR / "paper_planar_4.yaml")
+    assert r5.subset([0, 2, 3, 4]).winches == r4.winches
+
+
+def test_winches_as_a_list_and_as_defaults_with_overrides(tmp_path):
+    rob = load_robot(_write(tmp_path, _variant(PLANAR, winches=WINCH_LIST)))
+    assert [w.joint for w in rob.winches] == ["w0", "w1", "w2", "w3"]
+    assert rob.winches[0] == Winch("w0", 0.04, 0.7, 1, "drum_torque")
+    cables = [{"joint": f"w{i}", "length_at_zero": 0.5 + i} for i in range(4)]
+    cables[2] |= {"length_per_rad": 0.01, "sign": -1, "tension_source": "load_cell"}
+    section = {"defaults": {"drum_radius": 0.03}, "cables": cables}
+    rob = load_robot(_write(tmp_path, _variant(PLANAR, winches=section)))
+    assert rob.winches[0] == Winch("w0", 0.03, 0.5, 1, "drum_torque")
+    assert rob.winches[2] == Winch("w2", 0.01, 2.5, -1, "load_cell")
+    assert load_robot(_write(tmp_path, PLANAR)).winches is None
+
+
+def _winches(**change):
+    entries = [dict(e) for e in WINCH_LIST]
+    for k, v in change.items():
+        if v is _DROP:
+            entries[2].pop(k)
+        else:
+            entries[2][k] = v
+    return entries
+
+
+@pytest.mark.parametrize(
+    "section,match",
+    [
+        (WINCH_LIST[:3], "one entry per cable"),
+        ("winch", "one entry per cable"),
+        ({"cables": WINCH_LIST, "extra": 1}, "'winches' must be a list or a mapping"),
+        ({"defaults": 3, "cables": WINCH_LIST}, "winches.defaults"),
+        (_winches(joint=_DROP), r"winches\[2\]': missing key 'joint'"),
+        (_winches(joint="w0"), r"joint name\(s\) \['w0'\]"),
+        (_winches(joint=7), r"winches\[2\].joint"),
+        (_winches(drum_radius=_DROP), "exactly one of 'drum_radius'"),
+        (_winches(length_per_rad=0.04), "exactly one of 'drum_radius'"),
+        (_winches(drum_radius=-0.04), r"winches\[2\].drum_radius' must be > 0"),
+        (_winches(drum_radius=".nan"), r"winches\[2\].drum_radius"),
+        (_winches(length_at_zero=float("inf")), r"winches\[2\].length_at_zero"),
+        (_winches(sign=0), r"winches\[2\].sign' must be \+1 or -1"),
+        (_winches(tension_source="strain"), r"winches\[2\].tension_source"),
+        (_winches(gear=3), r"winches\[2\]': unknown key"),
+        ([1, 2, 3, 4], r"winches\[0\]' must be a mapping"),
+    ],
+)
+def test_bad_winches_fail_at_load_naming_the_file_and_key(tmp_path, section, match):
+    path = _write(tmp_path, _variant(PLANAR, winches=section))
+    with pytest.raises(ConfigError, match=match) as err:
+        load_robot(path)
+    assert str(path) in str(err.value)
+
+
+def test_joint_and_length_round_trip_and_tension_by_virtual_work():
+    for w in (Winch("a", 0.04, 1.2, 1, "drum_torque"), Winch("b", 0.03, 0.4, -1, "drum_torque")):
+        q = 3.7
+        length = cable_length_from_joint(w, q)
+        assert joint_from_cable_length(w, length) == pytest.approx(q, abs=1e-12)
+        dq = 1e-3  # dl/dq by differences, then the drive's power balance tau dq + f dl = 0
+        dl = cable_length_from_joint(w, q + dq) - length
+        tau = -25.0 * dl / dq
+        assert tension_from_effort(w, tau) == pytest.approx(25.0, rel=1e-9)
+    assert tension_from_effort(Winch("c", 0.04, 1.0, -1, "load_cell"), 17.5) == 17.5

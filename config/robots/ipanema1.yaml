@@ -33,3 +33,17 @@ mass: 25.0       # kg
 inertia: [[0.0352, 0.0, 0.0], [0.0, 0.0352, 0.0], [0.0, 0.0, 0.06]]  # kg m^2
 gravity: [0.0, 0.0, -9.81]
 workspace: [[-2.0, 2.0], [-1.5, 1.5], [0.0, 2.0]]
+
+# Winches (assumed, not in the sources): joint names as in a ros2_control winch cell;
+# length_at_zero = the cable length at the workspace centre, rounded to 1 mm.
+winches:
+  defaults: {drum_radius: 0.05, sign: 1, tension_source: drum_torque}  # m
+  cables:
+    - {joint: winch_0, length_at_zero: 2.615}  # m
+    - {joint: winch_1, length_at_zero: 2.615}  # m
+    - {joint: winch_2, length_at_zero: 2.615}  # m
+    - {joint: winch_3, length_at_zero: 2.615}  # m
+    - {joint: winch_4, length_at_zero: 2.615}  # m
+    - {joint: winch_5, length_at_zero: 2.615}  # m
+    - {joint: winch_6, length_at_zero: 2.615}  # m
+    - {joint: winch_7, length_at_zero: 2.615}  # m

@@ -22,3 +22,14 @@ f_max: 150.0     # N
 mass: 1.0        # kg
 gravity: [0.0, -9.81]
 workspace: [[0.0, 1.0], [0.0, 1.0]]
+
+# Winches (assumed, not in the sources): joint names as in a ros2_control winch cell;
+# length_at_zero = the cable length at the workspace centre, rounded to 1 mm.
+winches:
+  defaults: {drum_radius: 0.03, sign: 1, tension_source: drum_torque}  # m
+  cables:
+    - {joint: winch_0, length_at_zero: 0.707}  # m
+    - {joint: winch_1, length_at_zero: 0.707}  # m
+    - {joint: winch_2, length_at_zero: 0.500}  # m
+    - {joint: winch_3, length_at_zero: 0.707}  # m
+    - {joint: winch_4, length_at_zero: 0.707}  # m
