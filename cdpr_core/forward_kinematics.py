@@ -336,15 +336,22 @@ def _rms(r: FloatArray) -> float:
 
 
 def deleted_residuals(
-    robot: RobotModel, x: ArrayLike, residual: ArrayLike, intact: ArrayLike | None = None
+    robot: RobotModel,
+    x: ArrayLike,
+    residual: ArrayLike,
+    intact: ArrayLike | None = None,
+    min_redundancy: float = 0.05,
 ) -> FloatArray:
     """Per-cable residual with the cable left out of the fit, e_i / (1 - h_ii) [m].
 
     h_ii is the leverage of cable i, the diagonal of the hat matrix H = J J^+ (from a QR of
     J over the intact cables: h_ii = ||Q_i||^2). For the linearised fit, e_i / (1 - h_ii) is
     exactly cable i's length minus the length the other cables predict: a cable that
-    disagrees shows its full error instead of spreading it over the others. NaN for cables
-    the others cannot check (h_ii ~ 1, e.g. m = n) and for broken cables.
+    disagrees shows its full error instead of spreading it over the others.
+
+    Length noise of std sigma gives the deleted residual a std of sigma / sqrt(1 - h_ii):
+    cables with 1 - h_ii < ``min_redundancy`` (the others barely check them; m = n gives 0)
+    are NaN, as are broken cables.
     """
     mask = np.ones(robot.m, bool) if intact is None else np.asarray(intact, dtype=bool)
     e = np.asarray(residual, dtype=float)
@@ -353,7 +360,7 @@ def deleted_residuals(
     h = np.einsum("ij,ij->i", q, q)
     out = np.full(robot.m, np.nan)
     with np.errstate(divide="ignore", invalid="ignore"):
-        out[mask] = np.where(1.0 - h > 1e-9, e[mask] / (1.0 - h), np.nan)
+        out[mask] = np.where(1.0 - h >= min_redundancy, e[mask] / (1.0 - h), np.nan)
     return out
 
 
