@@ -14,6 +14,9 @@ MODULES = [
     "cdpr_core.distribution",
     "cdpr_core.wrench",
     "cdpr_core.dynamics",  # moved from cdpr_sim_node: its 11 examples were never run
+    "cdpr_core.robot",
+    "cdpr_core.forward_kinematics",
+    "cdpr_core.break_detector",
     "cdpr_ros_common.conditions",
 ]
 
