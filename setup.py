@@ -70,7 +70,11 @@ setup(
     ext_modules=[
         Extension(
             "cdpr_core._distribute",
-            sources=["cdpr_core/csrc/distribute.c", "cdpr_core/csrc/controller.c"],
+            sources=[
+                "cdpr_core/csrc/distribute.c",
+                "cdpr_core/csrc/controller.c",
+                "cdpr_core/csrc/fk.c",
+            ],
             extra_compile_args=["-O3", "-fno-math-errno"],
             libraries=["m"],
         ),

@@ -21,6 +21,7 @@ __all__ = [
     "MAX_N",
     "WRENCH_BAD_POSE",
     "CompiledController",
+    "CompiledFk",
     "CompiledKernel",
     "KernelMode",
     "bind",
@@ -116,6 +117,8 @@ def bind(lib: ctypes.CDLL) -> ctypes.CDLL:
     lib.cdpr_run.restype = ctypes.c_int
     lib.cdpr_wrench.argtypes = [ctypes.c_void_p] * 5
     lib.cdpr_wrench.restype = ctypes.c_int
+    lib.cdpr_fk.argtypes = [ctypes.c_void_p]
+    lib.cdpr_fk.restype = ctypes.c_int
     return lib
 
 
@@ -277,3 +280,113 @@ class CompiledController:
         self._x[:n] = x
         self._xd[:n] = x_dot
         return self._fn(self._ref, self._xa, self._xda, *kernel.addresses)
+
+
+class _Fk(ctypes.Structure):
+    """csrc/fk.c cdpr_fk_t (same field order and types)."""
+
+    _fields_ = [
+        ("dof", ctypes.c_int),
+        ("m", ctypes.c_int),
+        ("n", ctypes.c_int),
+        ("max_iter", ctypes.c_int),
+        ("b", _vp),
+        ("p", _vp),
+        ("rho_meas", _vp),
+        ("intact", _vp),
+        ("x", _vp),
+        ("residual", _vp),
+        ("xtol", _d),
+        ("max_cond", _d),
+        ("max_rms", _d),
+        ("min_length", _d),
+        ("cond", _d),
+        ("iterations", ctypes.c_int),
+        ("bad_cable", ctypes.c_int),
+    ]
+
+
+FK_BAD_INPUT, FK_TOO_FEW, FK_SHORT, FK_SINGULAR, FK_COND, FK_INCONSISTENT = -1, 1, 2, 3, 4, 5
+
+
+class CompiledFk:
+    """``csrc/fk.c``, the compiled twin of :func:`forward_kinematics.forward_kinematics`,
+    bound to one robot: buffers whose addresses were taken once, so a call costs a few
+    copies and the C solve. Same arguments, tolerances and :class:`FkResult`; bad input
+    raises the numpy path's InputError.
+
+    >>> from cdpr_core.robot import robot_from_dict
+    >>> rob = robot_from_dict(dict(name="sq", dof=2, base_anchors=[[0, 0], [1, 0], [1, 1],
+    ...     [0, 1]], f_min=1, f_max=10, mass=1))
+    >>> fk = CompiledFk(rob)
+    >>> res = fk.solve(np.full(4, np.sqrt(0.5)), np.array([0.4, 0.6]))
+    >>> np.round(res.x, 12), res.converged
+    (array([0.5, 0.5]), True)
+    """
+
+    def __init__(
+        self,
+        robot,
+        xtol: float = 1e-10,
+        max_iter: int = 30,
+        max_cond: float = 1e6,
+        max_rms_residual: float = 0.01,
+        min_length: float = 1e-9,
+    ) -> None:
+        lib, why = load()
+        if lib is None:
+            raise RuntimeError(why)
+        if robot.m > 20:
+            raise ValueError(f"csrc/fk.c takes at most 20 cables, the robot has {robot.m}")
+        self.robot = robot
+        self._b = np.ascontiguousarray(robot.b, dtype=float)
+        self._p = np.ascontiguousarray(robot.p, dtype=float)
+        m, n = robot.m, robot.pose_size
+        self.rho, self.x, self.residual = np.zeros(m), np.zeros(n), np.zeros(m)
+        self.intact = np.ones(m, dtype=np.uint8)
+        self._s = _Fk(
+            robot.dof, m, n, int(max_iter), self._b.ctypes.data, self._p.ctypes.data,
+            self.rho.ctypes.data, self.intact.ctypes.data, self.x.ctypes.data,
+            self.residual.ctypes.data, float(xtol), float(max_cond), float(max_rms_residual),
+            float(min_length), 0.0, 0, -1,
+        )  # fmt: skip
+        self._ref = ctypes.addressof(self._s)
+        self._fn = lib.cdpr_fk
+        self._options = dict(xtol=xtol, max_iter=max_iter, max_cond=max_cond,
+                             max_rms_residual=max_rms_residual, min_length=min_length)  # fmt: skip
+
+    def solve(self, lengths: FloatArray, x0: FloatArray, intact=None):
+        """FkResult of the lengths [m] from the start pose x0 [m, rad] over ``intact``.
+
+        # called from the 2 kHz tick
+        """
+        from .forward_kinematics import FkResult, forward_kinematics
+
+        self.rho[:] = lengths
+        self.x[:] = x0
+        self.intact[:] = True if intact is None else intact
+        status = self._fn(self._ref)
+        s = self._s
+        if status == FK_BAD_INPUT:  # the numpy path says what is wrong
+            return forward_kinematics(self.robot, lengths, x0, intact, **self._options)
+        reason = "" if status == 0 else self._reason(status, int(self.intact.sum()))
+        return FkResult(self.x.copy(), self.residual.copy(), s.cond, s.iterations, not reason,
+                        reason)  # fmt: skip
+
+    def _reason(self, status: int, k: int) -> str:
+        s, n = self._s, self.robot.pose_size
+        o = self._options
+        if status == FK_TOO_FEW:
+            return f"{k} intact cables cannot determine {n} pose coordinates"
+        if status == FK_SHORT:
+            i = s.bad_cable
+            return f"singular pose: cable {i} length {self.rho[i]:.3g} m < {o['min_length']} m"
+        if status == FK_SINGULAR:
+            return f"singular pose: cable {s.bad_cable} has zero length at pose {self.x}"
+        if status == FK_COND:
+            return f"singular pose: cond(J) = {s.cond:.3g} > {o['max_cond']:.3g}"
+        if status == FK_INCONSISTENT:
+            r = self.residual[self.intact.astype(bool)]
+            rms = float(np.sqrt(np.mean(r**2)))
+            return f"inconsistent lengths: rms residual {rms:.3g} m > {o['max_rms_residual']} m"
+        return f"no convergence in {o['max_iter']} steps"
