@@ -16,6 +16,8 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
+from .forward_kinematics import FkResult, forward_kinematics
+
 __all__ = [
     "MAX_M",
     "MAX_N",
@@ -360,8 +362,6 @@ class CompiledFk:
 
         # called from the 2 kHz tick
         """
-        from .forward_kinematics import FkResult, forward_kinematics
-
         self.rho[:] = lengths
         self.x[:] = x0
         self.intact[:] = True if intact is None else intact

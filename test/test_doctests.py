@@ -17,12 +17,15 @@ MODULES = [
     "cdpr_core.robot",
     "cdpr_core.forward_kinematics",
     "cdpr_core.break_detector",
+    "cdpr_core.compiled",
     "cdpr_ros_common.conditions",
 ]
 
 
 @pytest.mark.parametrize("name", MODULES)
 def test_docstring_examples(name: str) -> None:
+    if name == "cdpr_core.compiled" and importlib.import_module(name).load()[0] is None:
+        pytest.skip("compiled kernel not built")
     result = doctest.testmod(importlib.import_module(name), optionflags=doctest.ELLIPSIS)
     assert result.failed == 0
     assert result.attempted > 0 or name.endswith("wrench")
