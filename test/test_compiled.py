@@ -123,7 +123,7 @@ def test_baseline_build_without_cpu_clones_matches_the_references(tmp_path, monk
     if cc is None:
         pytest.skip("no C compiler")
     csrc = Path(compiled.__file__).parent / "csrc"
-    src = [str(csrc / "distribute.c"), str(csrc / "controller.c")]
+    src = [str(csrc / f) for f in ("distribute.c", "controller.c", "fk.c")]  # as setup.py
     lib = tmp_path / "libdistribute_baseline.so"
     cmd = [cc, "-O3", "-fno-math-errno", "-shared", "-fPIC", "-DCDPR_NO_CLONES", *src]
     subprocess.run([*cmd, "-o", str(lib), "-lm"], check=True)
