@@ -50,6 +50,7 @@ __all__ = [
     "load_robot",
     "robot_from_dict",
     "tension_from_effort",
+    "winches_from_yaml",
 ]
 
 FloatArray = NDArray[np.float64]
