@@ -211,7 +211,9 @@ def _numeric(value: Any, key: str, what: str) -> FloatArray:
         raise ConfigError(f"'{key}' must be {what}, got {_show(value)}")
     try:
         arr = np.asarray(value, dtype=float)
-    except (TypeError, ValueError, OverflowError) as err:
+    except OverflowError as err:
+        raise ConfigError(f"'{key}' has a number too large for a double: {_show(value)}") from err
+    except (TypeError, ValueError) as err:
         raise ConfigError(
             f"'{key}' must be {what} (rows of equal length), got {_show(value)}"
         ) from err

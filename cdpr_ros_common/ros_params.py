@@ -86,16 +86,22 @@ def declare_params(
     return values
 
 
+def _unit(spec: ParamSpec, fmt: str) -> str:
+    """``fmt`` filled with the spec's unit, or "" for a unitless one ("-" or empty)."""
+    return fmt.format(spec.unit) if spec.unit not in ("", "-") else ""
+
+
 def check_value(spec: ParamSpec, value: Any) -> str | None:
     """Reason why ``value`` is not acceptable for ``spec``, or None."""
     if spec.type == "double":
         if not isinstance(value, float | int) or not math.isfinite(value):
-            return f"{spec.name} must be a finite number [{spec.unit}], got {value!r}"
+            return f"{spec.name} must be a finite number{_unit(spec, ' [{}]')}, got {value!r}"
+        unit = _unit(spec, " {}")
         if spec.low is not None and (value <= spec.low if spec.low_open else value < spec.low):
             op = ">" if spec.low_open else ">="
-            return f"{spec.name} must be {op} {spec.low} {spec.unit}, got {value}"
+            return f"{spec.name} must be {op} {spec.low}{unit}, got {value}"
         if spec.high is not None and value > spec.high:
-            return f"{spec.name} must be <= {spec.high} {spec.unit}, got {value}"
+            return f"{spec.name} must be <= {spec.high}{unit}, got {value}"
     elif spec.type == "int":
         if not isinstance(value, int) or isinstance(value, bool):
             return f"{spec.name} must be an integer, got {value!r}"

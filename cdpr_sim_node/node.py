@@ -39,7 +39,6 @@ from numpy.typing import NDArray
 from rcl_interfaces.msg import (
     SetParametersResult,
 )
-from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
@@ -58,6 +57,13 @@ from cdpr_core.robot import RobotModel, resolve_robot_file
 from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
 from cdpr_ros_common import rt_io
 from cdpr_ros_common.conditions import Condition
+from cdpr_ros_common.config_errors import (
+    NODE_CONFIG_ERRORS,
+    ParamsError,
+    check_unknown_parameters,
+    init_or_report,
+    report,
+)
 from cdpr_ros_common.realtime import name_thread, pin_process
 from cdpr_ros_common.ros_params import ParamSpec
 from cdpr_ros_common.rt_io import SimIo
@@ -108,12 +114,13 @@ class SimNode(Node):
         self.add_post_set_parameters_callback(self._post_set)
         for spec in PARAMS:
             self.declare_parameter(spec.name, spec.declared_default(), spec.descriptor())
+        check_unknown_parameters(self)  # a misspelt name would be ignored without a word
         robot = self._robot
         if robot is None:  # pragma: no cover - robot_file is declared first
             raise ConfigError("robot_file was not loaded")
         reason = check_params(self._values, robot)
         if reason:
-            raise ConfigError(reason)
+            raise ParamsError(reason)
         self.robot = robot
         self.rt_params = Params.from_values(self._values)
         p = self.rt_params
@@ -558,7 +565,9 @@ def main(args: list[str] | None = None) -> int:
     SIGINT and SIGTERM raise KeyboardInterrupt in the main thread (rclpy's own handler is
     off), so the context is still valid for the final log line and destroy_node.
     """
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    code = init_or_report("cdpr_sim_node", args, signal_handler_options=SignalHandlerOptions.NO)
+    if code:  # a params file rcl could not read or parse: exit 2, one line
+        return code
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     node: SimNode | None = None
@@ -574,9 +583,8 @@ def main(args: list[str] | None = None) -> int:
             executor.spin_once(timeout_sec=0.05)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
-    except (CdprError, InvalidParameterValueException) as err:
-        rclpy.logging.get_logger("cdpr_sim_node").fatal(f"bad configuration: {err}")
-        code = 2
+    except NODE_CONFIG_ERRORS as err:  # bad robot file or params file: exit 2, one line
+        code = report("cdpr_sim_node", err, args)
     finally:
         if node is not None:
             node.stop()

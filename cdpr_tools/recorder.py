@@ -52,6 +52,12 @@ from rclpy.signals import SignalHandlerOptions
 from rclpy.task import Future
 
 from cdpr_ros_common import topics as topic_table
+from cdpr_ros_common.config_errors import (
+    NODE_CONFIG_ERRORS,
+    check_unknown_parameters,
+    init_or_report,
+    report,
+)
 from cdpr_ros_common.realtime import pin_process
 from cdpr_tools.bag import BagError, BagWriter, normalize_type_name
 from cdpr_tools.procs import split_ros_args
@@ -222,6 +228,7 @@ class Recorder(Node):
             if name == "cpu_affinity":
                 value = tuple(value or ())
             setattr(opts, name, value)
+        check_unknown_parameters(self)
         return opts
 
     # -- subscriptions --------------------------------------------------------------------
@@ -484,13 +491,17 @@ def main(args: Sequence[str] | None = None) -> int:
             print(f"recorder: SCHED_FIFO not allowed ({err}); normal priority", file=sys.stderr)
     # SIGINT/SIGTERM raise KeyboardInterrupt in the main thread (its spins are bounded)
     # instead of rclpy's handler shutting the context down: drain() still needs it.
-    rclpy.init(args=argv[:1] + ros, signal_handler_options=SignalHandlerOptions.NO)
+    rc = init_or_report(NODE_NAME, argv[:1] + ros, signal_handler_options=SignalHandlerOptions.NO)
+    if rc:  # a params file rcl could not read or parse: exit 2, one line
+        return rc
     signal.signal(signal.SIGINT, signal.default_int_handler)
     signal.signal(signal.SIGTERM, signal.default_int_handler)
     node: Recorder | None = None
-    rc = 0
     try:
-        node = Recorder(opts, argv_given=given)
+        try:
+            node = Recorder(opts, argv_given=given)
+        except NODE_CONFIG_ERRORS as err:  # a bad parameter: exit 2, one line
+            return report(NODE_NAME, err, argv)
         executor = _make_executor(node.opts.executor)
         executor.add_node(node)
         deadline = time.monotonic() + max(0.0, node.opts.discovery_wait)
