@@ -75,3 +75,8 @@ class LoopStats:
         self.window_older = 0
         self.window_stale = 0
         self.max_state_age = 0.0
+        # Input hygiene (totals): states dropped for their header.frame_id, and states
+        # counted (still used) for a stamp of 0 or one more than 1 s ahead of the wall clock.
+        self.wrong_frame = 0
+        self.zero_stamps = 0
+        self.future_stamps = 0

@@ -21,7 +21,6 @@ import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from rcl_interfaces.msg import SetParametersResult
 from rclpy._rclpy_pybind11 import RCLError
-from rclpy.exceptions import ParameterException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
@@ -34,6 +33,13 @@ from cdpr_core.robot import RobotModel, load_robot, resolve_robot_file
 from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
 from cdpr_ros_common import rt_io, topics
 from cdpr_ros_common.conditions import Condition
+from cdpr_ros_common.config_errors import (
+    NODE_CONFIG_ERRORS,
+    ParamsError,
+    check_unknown_parameters,
+    init_or_report,
+    report,
+)
 from cdpr_ros_common.realtime import (
     middleware_threads,
     name_thread,
@@ -42,7 +48,7 @@ from cdpr_ros_common.realtime import (
     set_fifo,
 )
 from cdpr_ros_common.ros_params import declare_params
-from cdpr_ros_common.rt_io import RtIo, RtIoError
+from cdpr_ros_common.rt_io import RtIo, RtIoError, frame_rejection
 from cdpr_ros_common.stop_signals import StopSignals
 
 from .loop_timing import LoopStats, PhaseLock
@@ -91,6 +97,9 @@ _CALLBACK_MARGIN = 150e-6
 _EARLY_START = 20e-6
 _DIAG_PERIOD = 1.0  # s, /diagnostics
 _REANCHOR_S = 1.0  # s without a state: take the next one whatever its stamp
+_FUTURE_S = 1.0  # s: a state stamped this far ahead of this host's clock is warned about
+_WARN_PERIOD = 1.0  # s between two warnings of one kind
+_WARN_KINDS = 256  # distinct kinds remembered (bounded: frame names come from the wire)
 
 
 class _Snapshot(NamedTuple):
@@ -114,9 +123,10 @@ class ForceNode(Node):
                 overrides=robot_defaults(self.robot),
             )
         )
+        check_unknown_parameters(self)  # a misspelt name would be ignored without a word
         reason = check_values(values, self.robot, self._specs)
         if reason:  # a bad --params-file: refuse to start, naming the parameter
-            raise CdprError(reason)
+            raise ParamsError(reason)
         self._values = values
         params = ForceParams.from_values(values)
         # Parameters and the distributor built for them travel together as one immutable
@@ -124,7 +134,7 @@ class ForceNode(Node):
         self._pending = _Snapshot(params, make_distributor(self.robot, params, set()), 0)
         self._active = self._pending
         self._broken: set[int] = set()
-        self._pending_breaks: list[int] = []
+        self._pending_breaks: list[tuple[int, str]] = []  # (cable, source), from callbacks
         # (x, x_dot, (stamp sec, nanosec), rx_monotonic, intact, source_time_ns)
         self.latest_state: tuple | None = None
         self._stats = LoopStats()
@@ -133,7 +143,8 @@ class ForceNode(Node):
         self._tick_state: tuple | None = None  # the state the last cycle used
         self._stale = True
         self._last_producer = Producer.SAFE_HOLD
-        self._warn_t = 0.0
+        self._warned: dict[str, float] = {}  # warning kind -> when it was last logged
+        self._expected_frame: str = values["expected_frame_id"]
         self._newest_ns = -(2**63)  # rclpy path: stamp of the newest state kept
         self._reanchored = False  # in this stale episode, stamps may go back again
         log = self.get_logger()
@@ -217,6 +228,8 @@ class ForceNode(Node):
             threaded=threaded, fifo_priority=max(prio - 1, 0),
         )  # fmt: skip
         self._set_freshness(self.rt_params.stale_timeout)
+        self._io.expect_frame(self._expected_frame)
+        self._io.count_ahead(_FUTURE_S)
         return "compiled" + (" (publisher thread)" if threaded else "")
 
     def _set_freshness(self, stale_timeout: float) -> None:
@@ -290,20 +303,28 @@ class ForceNode(Node):
         the middleware rather than at this call, which a take in the cycle would hide.
         As a subscription callback it gets no info: the Jazzy wheel's EventsExecutor fails
         with "SystemError: null argument" on callbacks that ask for it."""
+        st = self._stats
+        expected = self._expected_frame
+        if expected and msg.header.frame_id != expected:
+            st.wrong_frame += 1
+            self._warn(f"dropped platform state: {frame_rejection(msg.header.frame_id, expected)}")
+            return
+        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        self._note_stamps(int(stamp_ns == 0), int(stamp_ns - time.time_ns() > _FUTURE_S * 1e9))
         try:
             x, xd = pose_from_state(msg, self.robot)
         except CdprError as err:
             self._warn(f"dropped platform state: {err}")
             return
         rx, source = time.monotonic(), 0
-        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        st, timeout = self._stats, self.rt_params.stale_timeout
+        timeout = self.rt_params.stale_timeout
         if stamp_ns < self._newest_ns:  # a backlog must not displace a newer state
             st.older_states += 1
             st.window_older += 1
             stale = (self._newest_ns - stamp_ns) * 1e-9 > timeout
             st.stale_states += stale
             st.window_stale += stale
+            self._warn_older(1)
             return
         if info is not None:
             source = info["source_timestamp"]
@@ -328,14 +349,50 @@ class ForceNode(Node):
                 f"(robot has 0..{self.robot.m - 1}); ignored"
             )
             return
-        self.get_logger().warn(f"cable {msg.cable_index} broke ({msg.reason}): removing it")
-        self._pending_breaks.append(int(msg.cable_index))
+        reason = f" ({msg.reason})" if msg.reason else ""
+        self._pending_breaks.append(
+            (int(msg.cable_index), f"event {topics.CABLE_BREAK.name}{reason}")
+        )
 
-    def _warn(self, text: str) -> None:
+    def _warn(self, text: str, kind: str | None = None) -> None:
+        """Log a warning at most once per _WARN_PERIOD per kind (default: the text itself),
+        so one kind of warning never swallows another."""
+        kind = text if kind is None else kind
         now = time.monotonic()
-        if now - self._warn_t > 1.0:
-            self._warn_t = now
+        if now - self._warned.get(kind, -math.inf) > _WARN_PERIOD:
+            if len(self._warned) >= _WARN_KINDS:
+                self._warned.clear()
+            self._warned[kind] = now
             self.get_logger().warn(text)
+
+    def _note_stamps(self, zero: int, future: int) -> None:
+        """Count and warn about states stamped 0 (unset) or more than _FUTURE_S ahead of
+        this host's wall clock (still used: staleness goes by arrival). # called from the
+        2 kHz tick"""
+        st = self._stats
+        if zero:
+            st.zero_stamps += zero
+            self._warn(
+                f"platform state stamped 0 (unset header.stamp); {st.zero_stamps} so far",
+                "zero stamp",
+            )
+        if future:
+            st.future_stamps += future
+            self._warn(
+                f"platform state stamped more than {_FUTURE_S:.0f} s ahead of this host's "
+                f"clock; {st.future_stamps} so far",
+                "future stamp",
+            )
+
+    def _warn_older(self, older: int) -> None:
+        """States whose stamps went back (older than the newest seen) were dropped.
+        # called from the 2 kHz tick"""
+        if older:
+            self._warn(
+                f"platform state stamps went back: {self._stats.older_states} states older "
+                "than the newest one seen dropped so far",
+                "older stamp",
+            )
 
     # ---- the real-time path -----------------------------------------------------------
     def _realtime(self) -> None:
@@ -516,6 +573,10 @@ class ForceNode(Node):
                 st.window_older += c.older
                 st.stale_states += c.stale
                 st.window_stale += c.stale
+                self._warn_older(c.older)
+            if c.zero or c.ahead or c.wrong_frame:
+                st.wrong_frame += c.wrong_frame
+                self._note_stamps(c.zero, c.ahead)
             if state is not None:
                 self.latest_state = state
                 if state[5] > 0:
@@ -540,9 +601,12 @@ class ForceNode(Node):
         if state is not None and state[4]:
             for i, ok in enumerate(state[4]):
                 if not ok and i not in self._broken:
-                    self._pending_breaks.append(i)
+                    self._pending_breaks.append((i, "state flag cable_intact=false"))
         while self._pending_breaks:
-            self._broken.add(self._pending_breaks.pop())
+            i, source = self._pending_breaks.pop(0)
+            if i not in self._broken:  # once per cable, naming what removed it
+                self._broken.add(i)
+                self.get_logger().warn(f"cable {i} removed from the distribution ({source})")
         dist = snap.distributor
         for i in self._broken:
             if dist.active[i]:
@@ -658,16 +722,17 @@ class ForceNode(Node):
 
 
 def main(args: list[str] | None = None) -> int:
-    rclpy.init(args=args, signal_handler_options=SignalHandlerOptions.NO)
+    code = init_or_report("cdpr_force_node", args, signal_handler_options=SignalHandlerOptions.NO)
+    if code:  # a params file rcl could not read or parse: exit 2, one line
+        return code
     stop = StopSignals() if threading.current_thread() is threading.main_thread() else None
     node = None
     code = 0
     try:
         try:
             node = ForceNode()
-        except (CdprError, ParameterException) as err:  # bad robot file or params file
-            rclpy.logging.get_logger("cdpr_force_node").fatal(f"bad configuration: {err}")
-            return 2
+        except NODE_CONFIG_ERRORS as err:  # bad robot file or params file: exit 2, one line
+            return report("cdpr_force_node", err, args)
         if stop is not None:
             stop.watch(node.request_stop)
         kind = node.get_parameter("executor").value

@@ -89,6 +89,7 @@ def robot_defaults(robot: RobotModel) -> dict[str, Any]:
         "f_min": float(robot.f_min.min()),
         "f_max": float(robot.f_max.max()),
         "goal_pose": goal.tolist(),
+        "expected_frame_id": robot.base_frame,
     }
 
 
@@ -100,6 +101,14 @@ def make_distributor(robot: RobotModel, params: ForceParams, removed: set[int]) 
     for i in sorted(removed):
         dist.remove_cable(i)
     return dist
+
+
+def _check_frame(value: str) -> str | None:
+    from cdpr_ros_common.rt_io import MAX_FRAME
+
+    if len(value.encode()) > MAX_FRAME or any(c.isspace() for c in value):
+        return f"expected_frame_id must be a frame name without spaces (<= {MAX_FRAME} bytes)"
+    return None
 
 
 def _spec():  # built lazily so the maths package does not import rclpy at import time
@@ -204,6 +213,10 @@ def _spec():  # built lazily so the maths package does not import rclpy at impor
           "f_min and report stale; a state stamped more than this behind the newest one seen "
           "is dropped as stale (older ones never replace a newer one)", unit="s", low=0.0,
           high=10.0, low_open=True),
+        S("expected_frame_id", "string", "base", "header.frame_id a platform state must "
+          "carry; states in another frame are dropped with a warning (default: the robot "
+          "file's base_frame; empty: any frame)", unit="-", read_only=True,
+          check=_check_frame),
         S("source_time_check", "bool", True, "also drop as stale a state that left its "
           "publisher (DDS source timestamp) more than stale_timeout before it is taken, by "
           "this host's wall clock: a backlog cannot look fresh; false where the publisher's "

@@ -24,15 +24,18 @@ from cdpr_core.compiled import keeping_the_gil, load_extension
 
 __all__ = [
     "MAX_CABLES",
+    "MAX_FRAME",
     "RtIo",
     "RtIoError",
     "SimIo",
     "choose",
     "executor_free_subscription",
+    "frame_rejection",
     "load",
 ]
 
 MAX_CABLES = 64  # csrc/rt_io.c CDPR_IO_MAX_CABLES
+MAX_FRAME = 255  # csrc/rt_io.c CDPR_IO_FRAME - 1: longest expected or reported frame_id
 _MAX_POSE = 6
 
 _i32, _u32, _i64 = ctypes.c_int32, ctypes.c_uint32, ctypes.c_int64
@@ -73,6 +76,11 @@ class _State(ctypes.Structure):
         ("older", _i32),
         ("stale", _i32),
         ("kept", _i32),
+        ("max_ahead_ns", _i64),
+        ("ahead", _i32),
+        ("zero", _i32),
+        ("wrong_frame", _i32),
+        ("error_frame", ctypes.c_char * (MAX_FRAME + 1)),
     ]
 
 
@@ -166,6 +174,8 @@ def load() -> tuple[ctypes.CDLL | None, str]:
     lib.cdpr_io_woke_ns.restype = _i64
     lib.cdpr_io_set_frame_id.argtypes = [_vp, ctypes.c_char_p]
     lib.cdpr_io_set_frame_id.restype = _i32
+    lib.cdpr_io_expect_frame.argtypes = [_vp, ctypes.c_char_p]
+    lib.cdpr_io_expect_frame.restype = _i32
     lib.cdpr_io_take_setpoints.argtypes = [_vp, _vp, _vp]
     lib.cdpr_io_take_setpoints.restype = _i32
     lib.cdpr_io_publish_state.argtypes = [_vp, _vp, _vp]
@@ -221,6 +231,11 @@ _REJECTIONS = {
     3: "state rpy/rpy_rate have the wrong length",
     4: "state contains NaN or Inf",
 }
+
+
+def frame_rejection(frame_id: str, expected: str) -> str:
+    """Why a state in another frame is dropped (both paths, word for word)."""
+    return f"state in frame '{frame_id[:MAX_FRAME]}', expected '{expected}'"
 
 
 class _Io:
@@ -327,8 +342,22 @@ class RtIo(_Io):
         self._sp.method_name = b""
         self._sp_ref = ctypes.byref(self._sp)
         self._names: dict[str, bytes] = {}
+        self._expected = ""
         self.set_freshness(0.05, 0.0)
         self.accept_any_stamp()
+
+    def expect_frame(self, frame_id: str) -> None:
+        """Reject taken states whose header.frame_id is not ``frame_id`` ("": any frame)."""
+        if len(frame_id.encode()) > MAX_FRAME:
+            raise ValueError(f"expected frame_id longer than {MAX_FRAME} bytes")
+        if not self._lib.cdpr_io_expect_frame(self._io, frame_id.encode()):
+            raise ValueError(f"cdpr_io_expect_frame refused {frame_id!r}")
+        self._expected = frame_id
+
+    def count_ahead(self, max_ahead: float) -> None:
+        """Count (``state.ahead``) taken states stamped more than ``max_ahead`` [s] after
+        this host's wall clock (0: do not count). ``state.zero`` counts stamps of 0."""
+        self.state.max_ahead_ns = round(max_ahead * 1e9)
 
     def set_freshness(self, max_lag: float, max_source_age: float) -> None:
         """Judge states by content: keep none older than the kept one, count those more
@@ -389,6 +418,8 @@ class RtIo(_Io):
     def rejection(self) -> str:
         """Why the last rejected state was rejected (as node.pose_from_state says it)."""
         st, r = self.state, self._robot
+        if st.error == 5:
+            return frame_rejection(st.error_frame.decode(errors="replace"), self._expected)
         if st.error == 1:
             return (
                 f"state of a dof-{st.error_dof} robot with {st.error_cables} cables; "

@@ -318,3 +318,52 @@ def test_wait_state_wakes_on_an_arrival_and_sleeps_to_the_deadline(rig):
     assert io.take_states() is not None
     # taken: no second wake-up for the same arrival
     assert io.wait_state(time.monotonic() + 0.02) is False
+
+
+def _take_one(rig, io) -> tuple | None:
+    got: list = []
+    assert rig.spin_until(lambda: got.append(io.take_states()) or io.state.taken > 0)
+    return got[-1]
+
+
+def test_take_drops_states_of_another_frame_with_the_rclpy_paths_reason(rig):
+    """expected_frame_id: a state in another frame is rejected with the reason the rclpy
+    path (ForceNode._on_state) logs, rt_io.frame_rejection; "" accepts any frame."""
+    robot = _robot(2)
+    io = rig.make_io(robot)
+    io.expect_frame("base")
+    rng = np.random.default_rng(11)
+    for frame in ("world", "", "base_link", "Base", "base"):
+        msg = _state(2, robot.m, rng)
+        msg.header.frame_id = frame
+        rig.pub_state.publish(msg)
+        state = _take_one(rig, io)
+        if frame == "base":
+            assert state is not None and io.state.rejected == 0
+            continue
+        assert state is None and (io.state.rejected, io.state.wrong_frame) == (1, 1)
+        assert io.rejection() == rt_io.frame_rejection(frame, "base")
+        assert io.rejection() == f"state in frame '{frame}', expected 'base'"
+    io.expect_frame("")
+    msg = _state(2, robot.m, rng)
+    msg.header.frame_id = "world"
+    rig.pub_state.publish(msg)
+    assert _take_one(rig, io) is not None and io.state.wrong_frame == 0
+
+
+def test_take_counts_zero_stamps_and_stamps_ahead_of_the_clock(rig):
+    """Counted, not dropped (staleness goes by arrival): a stamp of 0, and a stamp more
+    than count_ahead seconds after this host's wall clock at the take."""
+    robot = _robot(2)
+    io = rig.make_io(robot)
+    io.count_ahead(1.0)
+    rng = np.random.default_rng(12)
+    expected = [
+        (0, (1, 0)),
+        (time.time_ns() + 5 * 10**8, (0, 0)),
+        (time.time_ns() + 10**10, (0, 1)),
+    ]
+    for stamp, (zero, ahead) in expected:  # 0, 0.5 s ahead, 10 s ahead
+        rig.pub_state.publish(_stamped(_state(2, robot.m, rng), stamp))
+        assert _take_one(rig, io) is not None
+        assert (io.state.zero, io.state.ahead) == (zero, ahead), stamp

@@ -44,6 +44,7 @@
  * blocked for 333 ms once while a new participant (the sim) was being matched. */
 #define CDPR_IO_RING 1024
 #define CDPR_IO_NAME 32
+#define CDPR_IO_FRAME 256 /* expected and reported header.frame_id, NUL included */
 
 /* Codes of cdpr_state_t.error: why the last rejected state was rejected. */
 enum {
@@ -52,6 +53,7 @@ enum {
   CDPR_IO_STATE_SHORT_RPY = 2,   /* rpy / rpy_rate too short for the dof */
   CDPR_IO_STATE_BAD_RPY = 3,     /* rpy / rpy_rate have the wrong length */
   CDPR_IO_STATE_NOT_FINITE = 4,  /* NaN or Inf in the pose or its rate */
+  CDPR_IO_STATE_WRONG_FRAME = 5, /* header.frame_id is not the expected one */
 };
 
 static int64_t wall_ns(void) {
@@ -86,6 +88,14 @@ typedef struct {
   int32_t older;     /* taken states older than the kept one, by the last call */
   int32_t stale;     /* of those or of the rest: beyond max_lag_ns or max_source_age_ns */
   int32_t kept;      /* taken states that became the kept one, by the last call */
+  /* Stamp hygiene, counted (not dropped) for every taken state in the expected frame:
+   * stamped more than max_ahead_ns after this host's wall clock at the take (set by the
+   * caller; 0: not counted), or stamped 0 (unset). */
+  int64_t max_ahead_ns;
+  int32_t ahead; /* by the last call */
+  int32_t zero;  /* by the last call */
+  int32_t wrong_frame; /* rejected for their frame_id (also in `rejected`), by the last call */
+  char error_frame[CDPR_IO_FRAME]; /* frame_id of the last one rejected for it (cut) */
 } cdpr_state_t;
 
 /* One setpoint as the loop hands it over; the arrays have m (forces, active) or
@@ -170,6 +180,8 @@ typedef struct {
   int arrival_ready;
   const rcl_subscription_t *watched;
   int64_t woke_ns; /* CLOCK_MONOTONIC when the last wait returned (before the GIL) */
+  int32_t check_frame;              /* taken states must carry expected_frame */
+  char expected_frame[CDPR_IO_FRAME];
 } cdpr_io_t;
 
 static int32_t publish_now(cdpr_io_t *io, const rcl_publisher_t *setpoint_pub,
@@ -358,6 +370,7 @@ static int32_t decode(const cdpr_io_t *io, const cdpr_msgs__msg__PlatformState *
  * error say what came. */
 int32_t cdpr_io_take_states(cdpr_io_t *io, const rcl_subscription_t *sub, cdpr_state_t *out) {
   out->taken = out->rejected = out->older = out->stale = out->kept = 0;
+  out->ahead = out->zero = out->wrong_frame = 0;
   int64_t now = 0;
   if (io->watched) /* what arrived so far is taken now: no wake-up for it */
     while (sem_trywait(&io->arrival) == 0) {
@@ -368,8 +381,21 @@ int32_t cdpr_io_take_states(cdpr_io_t *io, const rcl_subscription_t *sub, cdpr_s
     if (ret == RCL_RET_SUBSCRIPTION_TAKE_FAILED) return 0;
     if (ret != RCL_RET_OK) return failed(io, ret);
     out->taken++;
+    const char *frame = io->state.header.frame_id.data ? io->state.header.frame_id.data : "";
+    if (io->check_frame && strcmp(frame, io->expected_frame) != 0) {
+      out->rejected++;
+      out->wrong_frame++;
+      out->error = CDPR_IO_STATE_WRONG_FRAME;
+      snprintf(out->error_frame, sizeof out->error_frame, "%s", frame);
+      continue;
+    }
     /* A backlog (a reader repaired late, a replay) must not displace a newer state. */
     const int64_t stamp = stamp_of(&io->state.header.stamp);
+    if (stamp == 0) out->zero++;
+    if (out->max_ahead_ns > 0) {
+      if (now == 0) now = wall_ns();
+      if (stamp - now > out->max_ahead_ns) out->ahead++;
+    }
     if (stamp < out->newest_ns) {
       out->older++;
       if (out->newest_ns - stamp > out->max_lag_ns) out->stale++;
@@ -507,6 +533,19 @@ int32_t cdpr_io_wait_arrival(cdpr_io_t *io, int64_t deadline_ns, int64_t spin_ns
 /* When the last cdpr_io_wait_arrival returned (CLOCK_MONOTONIC ns): the caller's time
  * after its return minus this is what it waited for the GIL. */
 int64_t cdpr_io_woke_ns(const cdpr_io_t *io) { return io->woke_ns; }
+
+/* Taken states must carry header.frame_id `frame` (NULL or "": any frame); 0 when it is
+ * longer than CDPR_IO_FRAME - 1 bytes. */
+int32_t cdpr_io_expect_frame(cdpr_io_t *io, const char *frame) {
+  if (!frame || !frame[0]) {
+    io->check_frame = 0;
+    return 1;
+  }
+  if (strlen(frame) >= sizeof io->expected_frame) return 0;
+  snprintf(io->expected_frame, sizeof io->expected_frame, "%s", frame);
+  io->check_frame = 1;
+  return 1;
+}
 
 /* The header frame of the published messages (both default to "base"); 0 on failure. */
 int32_t cdpr_io_set_frame_id(cdpr_io_t *io, const char *frame_id) {
