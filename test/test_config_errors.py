@@ -236,3 +236,16 @@ def test_bad_configuration_exits_2_with_one_line(outcomes, cid):
     for word in words:
         assert word in lines[0], (word, log)
     assert " -," not in lines[0]  # no stray unit "-"
+
+
+def test_check_value_names_no_unit_for_unitless_parameters():
+    """'p must be > 0.0 -, got 0.0': the unit '-' (or none) is left out of the reason."""
+    from cdpr_ros_common.ros_params import ParamSpec, check_value
+
+    p = ParamSpec("p", "double", 20.0, "exponent", unit="-", low=0.0, low_open=True)
+    assert check_value(p, 0.0) == "p must be > 0.0, got 0.0"
+    q = ParamSpec("q", "double", 1.0, "step", unit="", low=1.0, high=2.0)
+    assert check_value(q, 3.0) == "q must be <= 2.0, got 3.0"
+    assert check_value(q, float("nan")) == "q must be a finite number, got nan"
+    f = ParamSpec("f", "double", 1.0, "force", unit="N", low=0.0)
+    assert check_value(f, -1.0) == "f must be >= 0.0 N, got -1.0"

@@ -253,3 +253,66 @@ WRONG_LIMIT_SHAPES = [
 def test_force_limits_of_wrong_length_fail_naming_the_key(tmp_path, data, key):
     with pytest.raises(ConfigError, match=key):
         load_robot(_write(tmp_path, data))
+
+
+# Issue #14 B: values of the wrong type or shape, and robots that cannot run, fail at load
+# with a ConfigError naming the key (they raised TypeError/ValueError or loaded silently).
+BAD_TYPES = [
+    ("dof list", _variant(PLANAR, dof=[2]), "dof"),
+    ("dof bool", _variant(PLANAR, dof=True), "dof"),
+    ("dof float", _variant(PLANAR, dof=2.5), "dof"),
+    ("gravity text", _variant(PLANAR, gravity="down"), "gravity"),
+    ("gravity bools", _variant(PLANAR, gravity=[True, False]), "gravity"),
+    ("inertia text", _variant(SPATIAL, inertia="heavy"), "inertia"),
+    ("inertia text planar body", {**_variant(PLANAR, dof=3), "inertia": "x"}, "inertia"),
+    ("mass quoted", _variant(PLANAR, mass="1.0"), "mass"),
+    ("mass bool", _variant(PLANAR, mass=True), "mass"),
+    ("f_max list of text", _variant(PLANAR, f_max=["a"] * 4), "f_max"),
+    ("anchors bools", _variant(PLANAR, base_anchors=[[True, False]] * 4), "base_anchors"),
+    ("name number", _variant(PLANAR, name=3), "name"),
+    ("description list", _variant(PLANAR, description=["a"]), "description"),
+    ("fewer cables than dof", _variant(SPATIAL, base_anchors=SPATIAL["base_anchors"][:5],
+                                       platform_anchors=SPATIAL["platform_anchors"][:5]),
+     "base_anchors"),
+    ("one cable planar", _variant(PLANAR, base_anchors=[[0.0, 0.0]]), "base_anchors"),
+    ("workspace one row planar", _variant(PLANAR, workspace=[[0, 1]]), "workspace"),
+    ("workspace three rows planar", _variant(PLANAR, workspace=[[0, 1]] * 3), "workspace"),
+    ("workspace two rows spatial", _variant(SPATIAL, workspace=[[0, 1]] * 2), "workspace"),
+    ("workspace empty box", _variant(PLANAR, workspace=[[0, 1], [1, 1]]), "workspace"),
+    ("base_frame empty", _variant(PLANAR, base_frame=""), "base_frame"),
+    ("base_frame number", _variant(PLANAR, base_frame=5), "base_frame"),
+]  # fmt: skip
+
+
+@pytest.mark.parametrize(("data", "key"), [c[1:] for c in BAD_TYPES], ids=[c[0] for c in BAD_TYPES])
+def test_values_of_wrong_type_or_shape_fail_at_load_naming_the_key(tmp_path, data, key):
+    path = _write(tmp_path, data)
+    with pytest.raises(ConfigError, match=key) as err:
+        load_robot(path)
+    assert str(path) in str(err.value) and "\n" not in str(err.value)
+
+
+def test_unparsable_yaml_and_binary_files_fail_on_one_line(tmp_path):
+    for text in ("name: x\ndof: [2\n  base: {\n", b"name: \xff\xfe\n"):
+        path = tmp_path / "r.yaml"
+        (path.write_bytes if isinstance(text, bytes) else path.write_text)(text)
+        with pytest.raises(ConfigError) as err:
+            load_robot(path)
+        assert str(path) in str(err.value) and "\n" not in str(err.value)
+
+
+def test_base_frame_defaults_to_base_and_is_kept():
+    from cdpr_core.robot import robot_from_dict
+
+    assert robot_from_dict(PLANAR).base_frame == "base"
+    assert robot_from_dict(_variant(PLANAR, base_frame="frame_b")).base_frame == "frame_b"
+
+
+def test_maths_may_build_robots_with_fewer_cables_than_dof_but_files_may_not(tmp_path):
+    """robot_from_dict (the kernels' tests) takes m < n; a robot file to run does not."""
+    from cdpr_core.robot import robot_from_dict
+
+    one = _variant(PLANAR, base_anchors=[[0.0, 0.0]])
+    assert robot_from_dict(one).m == 1
+    with pytest.raises(ConfigError, match="m >= n"):
+        robot_from_dict(one, min_cables=True)
