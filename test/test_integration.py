@@ -156,9 +156,10 @@ def _spin_for(node: Node, seconds: float) -> None:
 
 
 def test_bad_messages_and_parameters_are_answered_and_nodes_keep_running(ros_domain, tmp_path):
-    args = ["--ros-args", "--params-file", str(PARAMS), "-p", "max_duration:=0.0"]
+    args = ["--ros-args", "--params-file", str(PARAMS)]
     force = NodeProcess("force_node", args, ros_domain, tmp_path)
-    sim = NodeProcess("sim_node", args, ros_domain, tmp_path)
+    # max_duration is the sim's: the force node refuses parameter names it does not declare
+    sim = NodeProcess("sim_node", [*args, "-p", "max_duration:=0.0"], ros_domain, tmp_path)
     try:
         with _probe("itest_probe") as (node, got):
             pub_state = node.create_publisher(PlatformState, topics.STATE.name, topics.STATE.qos)
@@ -174,6 +175,7 @@ def test_bad_messages_and_parameters_are_answered_and_nodes_keep_running(ros_dom
             assert len(got) >= 100, force.log()[-2000:]
 
             bad_state = PlatformState(dof=2, cable_intact=[True] * 5)
+            bad_state.header.frame_id = "base"  # the force node's expected_frame_id
             bad_state.pose.position.x = float("nan")
             pub_state.publish(bad_state)
             pub_set.publish(WinchSetpoint(forces=[1.0, 2.0]))  # wrong length for 5 cables
@@ -254,6 +256,7 @@ def test_stale_state_holds_minimum_tensions_and_reports_it(ros_domain, tmp_path)
             )
             pub = node.create_publisher(PlatformState, topics.STATE.name, topics.STATE.qos)
             state = PlatformState(dof=2, cable_intact=[True] * 5)
+            state.header.frame_id = "base"  # the force node's expected_frame_id
             state.pose.position.x, state.pose.position.y = 0.6, 0.6
             deadline = time.monotonic() + 20.0
             while not any(m.method == WinchSetpoint.METHOD_PUNCTURE for m in got):
