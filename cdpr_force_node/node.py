@@ -310,7 +310,8 @@ class ForceNode(Node):
             self._warn(f"dropped platform state: {frame_rejection(msg.header.frame_id, expected)}")
             return
         stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
-        self._note_stamps(int(stamp_ns == 0), int(stamp_ns - time.time_ns() > _FUTURE_S * 1e9))
+        ahead = stamp_ns - time.time_ns() > _FUTURE_S * 1e9
+        self._note_stamps(int(stamp_ns == 0), int(ahead))
         try:
             x, xd = pose_from_state(msg, self.robot)
         except CdprError as err:
@@ -338,7 +339,8 @@ class ForceNode(Node):
                 st.max_state_age = max(st.max_state_age, age)
             if info["received_timestamp"] > 0:  # wall clock -> this process's monotonic clock
                 rx -= max(0.0, (now_ns - info["received_timestamp"]) * 1e-9)
-        self._newest_ns = stamp_ns
+        if not ahead:  # used, but no reference: it must not make real states look older
+            self._newest_ns = stamp_ns
         stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
         self.latest_state = (x, xd, stamp, rx, tuple(msg.cable_intact), source)
 

@@ -391,10 +391,11 @@ int32_t cdpr_io_take_states(cdpr_io_t *io, const rcl_subscription_t *sub, cdpr_s
     }
     /* A backlog (a reader repaired late, a replay) must not displace a newer state. */
     const int64_t stamp = stamp_of(&io->state.header.stamp);
+    int ahead = 0;
     if (stamp == 0) out->zero++;
     if (out->max_ahead_ns > 0) {
       if (now == 0) now = wall_ns();
-      if (stamp - now > out->max_ahead_ns) out->ahead++;
+      if (stamp - now > out->max_ahead_ns) out->ahead++, ahead = 1;
     }
     if (stamp < out->newest_ns) {
       out->older++;
@@ -408,6 +409,7 @@ int32_t cdpr_io_take_states(cdpr_io_t *io, const rcl_subscription_t *sub, cdpr_s
         continue;
       }
     }
+    const int64_t newest = out->newest_ns;
     int32_t err = decode(io, &io->state, out);
     if (err != CDPR_IO_STATE_OK) {
       out->rejected++;
@@ -416,6 +418,9 @@ int32_t cdpr_io_take_states(cdpr_io_t *io, const rcl_subscription_t *sub, cdpr_s
       out->error_cables = (int32_t)io->state.cable_intact.size;
       continue;
     }
+    /* A stamp far ahead of the clock is used but sets no reference: one such state must
+     * not make every real one after it look older. */
+    if (ahead) out->newest_ns = newest;
     out->source_ns = info.source_timestamp;
     out->received_ns = info.received_timestamp;
     out->kept++;
