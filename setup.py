@@ -92,6 +92,7 @@ setup(
             "param = cdpr_tools.param_tool:main",
             "scenario = cdpr_tools.scenario:main",
             "baginfo = cdpr_tools.baginfo:main",
+            "bagrecover = cdpr_tools.bagrecover:main",
         ],
     },
 )

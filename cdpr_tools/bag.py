@@ -22,8 +22,9 @@ wire (``publisher.publish(bytes)`` / ``create_subscription(..., raw=True)``), ne
 ...     print(m.topic, m.log_time_ns, len(m.data))
 
 The code: :mod:`cdpr_tools.bag_format` (constants, errors, definitions, type hashes, QoS
-YAML), :mod:`cdpr_tools.bag_writer` and :mod:`cdpr_tools.bag_reader`; this module is their
-public face (import from here).
+YAML), :mod:`cdpr_tools.bag_writer`, :mod:`cdpr_tools.bag_reader` and
+:mod:`cdpr_tools.bag_recover` (diagnosis and recovery of truncated or corrupt files); this
+module is their public face (import from here).
 """
 
 from __future__ import annotations
@@ -32,7 +33,9 @@ from cdpr_tools.bag_format import (
     BAG_METADATA_VERSION,
     DEFAULT_QOS,
     PROFILE,
+    BagCorruptError,
     BagError,
+    BagTruncatedError,
     DefinitionNotFoundError,
     message_definition,
     normalize_type_name,
@@ -43,23 +46,31 @@ from cdpr_tools.bag_format import (
     type_hash,
 )
 from cdpr_tools.bag_reader import BagMessage, BagReader, TopicInfo
+from cdpr_tools.bag_recover import Damage, RecoverReport, diagnose, recover, recover_hint
 from cdpr_tools.bag_writer import BagWriter
 
 __all__ = [
     "BAG_METADATA_VERSION",
     "DEFAULT_QOS",
     "PROFILE",
+    "BagCorruptError",
     "BagError",
     "BagMessage",
     "BagReader",
+    "BagTruncatedError",
     "BagWriter",
+    "Damage",
     "DefinitionNotFoundError",
+    "RecoverReport",
     "TopicInfo",
+    "diagnose",
     "message_definition",
     "normalize_type_name",
     "qos_from_dict",
     "qos_profiles_from_yaml",
     "qos_profiles_to_yaml",
     "qos_to_dict",
+    "recover",
+    "recover_hint",
     "type_hash",
 ]

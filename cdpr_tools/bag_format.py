@@ -29,7 +29,9 @@ __all__ = [
     "BAG_METADATA_VERSION",
     "DEFAULT_QOS",
     "PROFILE",
+    "BagCorruptError",
     "BagError",
+    "BagTruncatedError",
     "DefinitionNotFoundError",
     "message_definition",
     "normalize_type_name",
@@ -59,6 +61,15 @@ DEFAULT_QOS = QoSProfile(
 
 class BagError(ValueError):
     """A bag cannot be opened, read or written; the message names the file and the problem."""
+
+
+class BagTruncatedError(BagError):
+    """The file ends before its footer: a record is cut (a writer that did not close it)."""
+
+
+class BagCorruptError(BagError):
+    """Bytes of the file are wrong: a CRC mismatch, a chunk that does not decompress, a
+    record that does not parse."""
 
 
 class DefinitionNotFoundError(BagError, LookupError):

@@ -15,6 +15,7 @@ import yaml
 from mcap.exceptions import McapError
 from mcap.reader import SeekingReader
 from mcap.records import Channel, Schema
+from mcap.stream_reader import CRCValidationError
 from mcap.summary import Summary
 from rclpy.qos import QoSProfile
 
@@ -23,9 +24,12 @@ from cdpr_tools.bag_format import (
     MESSAGE_ENCODING,
     PROFILE,
     SCHEMA_ENCODING,
+    BagCorruptError,
     BagError,
+    BagTruncatedError,
     qos_profiles_from_yaml,
 )
+from cdpr_tools.bag_recover import Damage, diagnose, recover_hint
 
 __all__ = ["BagMessage", "BagReader", "TopicInfo"]
 
@@ -66,19 +70,21 @@ class _OpenFile:
 class BagReader:
     """Read a rosbag2 MCAP bag: a bare ``.mcap`` file or a rosbag2 directory.
 
-    Opening checks everything that would otherwise fail half-way: the file exists, starts with
-    the MCAP magic, has profile ``ros2``, ``cdr`` channels and a summary section (a file whose
-    writer was killed has none).
+    Opening checks everything that would otherwise fail half-way: the file exists, starts and
+    ends with the MCAP magic, has profile ``ros2``, ``cdr`` channels and a summary section (a
+    file whose writer was killed has none). A file without its end is scanned to say where it
+    is cut or corrupt (:class:`BagTruncatedError`, :class:`BagCorruptError`; the message names
+    ``bagrecover``). :meth:`verify` checks every chunk before reading.
 
     Args:
         path: ``.mcap`` file, or a directory with ``metadata.yaml`` (or a single ``.mcap``).
-        validate_crcs: check chunk CRCs while reading.
+        validate_crcs: check chunk CRCs while reading (default; False skips the check).
 
     Raises:
-        BagError: missing, truncated, not MCAP, not profile ros2, or not CDR.
+        BagError: missing, truncated, corrupt, not MCAP, not profile ros2, or not CDR.
     """
 
-    def __init__(self, path: str | os.PathLike[str], *, validate_crcs: bool = False) -> None:
+    def __init__(self, path: str | os.PathLike[str], *, validate_crcs: bool = True) -> None:
         self.path = Path(path)
         self._validate_crcs = validate_crcs
         self._files: list[_OpenFile] = []
@@ -141,12 +147,15 @@ class BagReader:
             if magic != MCAP_MAGIC:
                 what = "empty file" if not magic else f"bad magic {magic[:8]!r}"
                 raise BagError(f"{path}: not an MCAP file ({what})")
+            f.seek(-min(len(MCAP_MAGIC), path.stat().st_size), os.SEEK_END)
+            if f.read(len(MCAP_MAGIC)) != MCAP_MAGIC:
+                raise self._damage(path, "the file does not end with the MCAP magic")
             try:
                 f.seek(0)
                 reader = SeekingReader(f, validate_crcs=self._validate_crcs)
                 header = reader.get_header()
             except (McapError, struct.error, EOFError, ValueError) as err:
-                raise BagError(f"{path}: unreadable MCAP header ({err})") from err
+                raise self._damage(path, f"unreadable MCAP header ({err})") from err
             if header.profile != PROFILE:
                 raise BagError(
                     f"{path}: MCAP profile is {header.profile!r}, expected {PROFILE!r} "
@@ -155,10 +164,7 @@ class BagReader:
             try:
                 summary = reader.get_summary()
             except (McapError, struct.error, EOFError, ValueError, OSError) as err:
-                raise BagError(
-                    f"{path}: truncated or unfinished MCAP (no valid footer/summary: {err}); "
-                    "was the recorder killed before it closed the file?"
-                ) from err
+                raise self._damage(path, f"the summary section does not parse ({err})") from err
             if summary is None or summary.statistics is None:
                 raise BagError(
                     f"{path}: MCAP has no summary section with statistics "
@@ -171,6 +177,24 @@ class BagReader:
         except BaseException:
             f.close()
             raise
+
+    @staticmethod
+    def _damage(path: Path, fallback: str) -> BagError:
+        """What the file shows (a scan of its records), as the error to raise."""
+        found = diagnose(path, validate_crcs=False)
+        return (found or Damage("corrupt", 0, fallback)).error(path)
+
+    def verify(self) -> None:
+        """Read every chunk of every file (decompress, check the CRC unless the reader was
+        opened with ``validate_crcs=False``) before any message is used.
+
+        Raises:
+            BagCorruptError, BagTruncatedError: the first damaged record, named.
+        """
+        for of in self._files:
+            found = diagnose(of.path, validate_crcs=self._validate_crcs)
+            if found is not None:
+                raise found.error(of.path)
 
     def _index(self, of: _OpenFile) -> None:
         counts = of.summary.statistics.channel_message_counts if of.summary.statistics else {}
@@ -309,9 +333,25 @@ class BagReader:
                 yield BagMessage(
                     name, types[name], qos_by_topic[name], msg.data, msg.log_time, msg.publish_time
                 )
-        except (McapError, struct.error, EOFError, ValueError, OSError) as err:
-            raise BagError(
-                f"{of.path}: corrupt message data ({type(err).__name__}: {err})"
+        except BagError:
+            raise
+        except CRCValidationError as err:
+            chunk = err.record
+            raise BagCorruptError(
+                f"{of.path}: corrupt: the chunk with log times "
+                f"{chunk.message_start_time / 1e9:.3f}..{chunk.message_end_time / 1e9:.3f} s: "
+                f"CRC mismatch (stored {err.expected:#010x}, computed {err.actual:#010x}); "
+                f"{recover_hint(of.path)}"
+            ) from err
+        except EOFError as err:
+            raise BagTruncatedError(
+                f"{of.path}: truncated: a record runs past the end of the file; "
+                f"{recover_hint(of.path)}"
+            ) from err
+        except Exception as err:  # zstd, lz4, struct, mcap: bad bytes
+            raise BagCorruptError(
+                f"{of.path}: corrupt: a chunk does not decompress or parse "
+                f"({type(err).__name__}: {err}); {recover_hint(of.path)}"
             ) from err
 
     def __iter__(self) -> Iterator[BagMessage]:

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import time
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -43,9 +44,19 @@ class _TopicState:
 class BagWriter:
     """Write CDR payloads into one rosbag2-compatible MCAP file.
 
+    Crash-bounded: the header is on disk when the constructor returns, a metadata record
+    when :meth:`add_metadata` returns, and a topic's schema and channel with its first
+    message (that message closes the chunk). A chunk closes at ``chunk_size`` bytes or when
+    it holds ``chunk_duration`` of data (log time, or time since its first message arrived;
+    :meth:`poll` closes it on time when no message comes), and is flushed to the OS, so a
+    killed process loses at most the open chunk. ``fsync`` also syncs each chunk to the disk
+    (power loss). What is on disk is a valid prefix for ``bagrecover``.
+
     Args:
         path: the ``.mcap`` file to create (its directory is created).
         chunk_size: chunk size in bytes (MCAP/rosbag2 default 1 MiB).
+        chunk_duration: longest span of one chunk in seconds (0: by size only).
+        fsync: ``os.fsync`` after each chunk and metadata record.
         compression: ``"zstd"`` (default), ``"lz4"`` or ``"none"``.
         overwrite: replace an existing file instead of raising.
         library: the writer name stored in the MCAP header.
@@ -59,6 +70,8 @@ class BagWriter:
         path: str | os.PathLike[str],
         *,
         chunk_size: int = 1024 * 1024,
+        chunk_duration: float = 0.2,
+        fsync: bool = False,
         compression: str = "zstd",
         overwrite: bool = False,
         library: str = LIBRARY,
@@ -79,6 +92,12 @@ class BagWriter:
             self._file, chunk_size=chunk_size, compression=kinds[compression], enable_crcs=True
         )
         self._writer.start(profile=PROFILE, library=library)
+        self._fsync = fsync
+        self._chunk_ns = max(0, int(chunk_duration * 1e9))
+        self._chunk_first_log = 0  # log time of the open chunk's first message
+        self._chunk_opened = 0  # monotonic ns when it arrived; 0: no open chunk
+        self.chunks_flushed = 0
+        self._sync()
         self._schemas: dict[str, int] = {}
         self._topics: dict[str, _TopicState] = {}
         self._start_ns: int | None = None
@@ -170,6 +189,15 @@ class BagWriter:
             data,
             log_time_ns if publish_time_ns is None else publish_time_ns,
         )
+        if not self._chunk_opened:
+            self._chunk_opened = time.monotonic_ns()
+            self._chunk_first_log = log_time_ns
+        if state.count == 0 or (
+            self._chunk_ns and log_time_ns - self._chunk_first_log >= self._chunk_ns
+        ):
+            self.flush()  # a new topic's schema and channel go to disk at once
+        else:
+            self.poll()
         state.count += 1
         self._count += 1
         if self._start_ns is None or log_time_ns < self._start_ns:
@@ -186,6 +214,34 @@ class BagWriter:
         if bad:
             raise BagError(f"{self.path}: metadata {name!r} needs str keys and values: {bad}")
         self._writer.add_metadata(name, dict(data))
+        self._sync()
+
+    def poll(self, now_ns: int | None = None) -> bool:
+        """Close and flush the open chunk when its first message came ``chunk_duration`` ago
+        (``now_ns``: monotonic ns). Call it from a timer so that a quiet stream is written
+        too. Returns True when it flushed."""
+        if not self._chunk_opened or not self._chunk_ns or self._closed:
+            return False
+        now = time.monotonic_ns() if now_ns is None else now_ns
+        if now - self._chunk_opened < self._chunk_ns:
+            return False
+        self.flush()
+        return True
+
+    def flush(self) -> None:
+        """Close the open chunk (if any) and write everything to the OS (and the disk with
+        ``fsync``)."""
+        self._check_open()
+        if self._chunk_opened:
+            self.chunks_flushed += 1
+        self._chunk_opened = 0
+        self._writer.flush()  # mcap >= 1.3: finishes the chunk, flushes the stream
+        self._sync()
+
+    def _sync(self) -> None:
+        self._file.flush()
+        if self._fsync:
+            os.fsync(self._file.fileno())
 
     @property
     def message_counts(self) -> dict[str, int]:

@@ -4,7 +4,9 @@ Usage::
 
     python -m cdpr_tools.baginfo bags/cdpr_20250101_120000.mcap [--metadata]
 
-Exit code 2 (with the reason on stderr) when the file is missing, truncated or not a ros2 MCAP.
+Every chunk is read and its CRC checked first (``--no-crc-check`` skips the CRC). Exit code 2
+(one ``error:`` line on stderr) when the file is missing, truncated, corrupt or not a ros2
+MCAP; the line names ``bagrecover`` for a truncated or corrupt file.
 """
 
 from __future__ import annotations
@@ -67,9 +69,11 @@ def main(args: Sequence[str] | None = None) -> int:
     p = argparse.ArgumentParser(prog="baginfo", description=__doc__.split("\n\n")[0])
     p.add_argument("bag", help="a .mcap file or a rosbag2 directory")
     p.add_argument("--metadata", action="store_true", help="also print metadata records")
+    p.add_argument("--no-crc-check", action="store_true", help="do not check chunk CRCs")
     ns = p.parse_args(sys.argv[1:] if args is None else list(args))
     try:
-        with BagReader(ns.bag) as bag:
+        with BagReader(ns.bag, validate_crcs=not ns.no_crc_check) as bag:
+            bag.verify()
             for line in describe(bag, metadata=ns.metadata):
                 print(line)
     except BagError as err:

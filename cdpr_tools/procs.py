@@ -25,6 +25,7 @@ _EXECUTABLES = {
     "force_node": "cdpr_force_node.node",
     "recorder": "cdpr_tools.recorder",
     "replay": "cdpr_tools.replay",
+    "bagrecover": "cdpr_tools.bagrecover",
 }
 
 

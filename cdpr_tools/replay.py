@@ -23,7 +23,9 @@ the ``std_srvs/srv/SetBool`` service ``/cdpr_replay/set_paused``. Paused time is
 playback resumes with the original spacing.
 
 Exit codes: 0 done, 1 interrupted or failed, 2 the bag cannot be read (missing, truncated,
-not a ros2 MCAP) or bad options.
+corrupt, not a ros2 MCAP; one ``error:`` line on stderr, naming ``bagrecover`` for a
+truncated or corrupt file) or bad options. Every chunk is read and its CRC checked before
+the first message is published (``--no-crc-check`` skips the CRC).
 
 Usage::
 
@@ -146,6 +148,11 @@ def build_parser() -> argparse.ArgumentParser:
         help="run the pacing thread SCHED_FIFO at PRIO (1..99) if the system allows it "
         "(CAP_SYS_NICE / rtprio limit), else at normal priority [10]; 0: never",
     )
+    p.add_argument(
+        "--no-crc-check",
+        action="store_true",
+        help="play chunks whose CRC does not match (they still have to decompress)",
+    )
     p.add_argument("-q", "--quiet", action="store_true", help="no progress messages")
     return p
 
@@ -168,6 +175,7 @@ def parse_args(argv: Sequence[str]) -> ReplayOptions:
         quiet=ns.quiet,
         preload_mb=ns.preload_mb,
         fifo_priority=ns.fifo_priority,
+        no_crc_check=ns.no_crc_check,
     )
 
 
@@ -192,9 +200,14 @@ def main(args: Sequence[str] | None = None) -> int:
     except SystemExit as exc:
         return int(exc.code or 0)
     try:
-        bag = BagReader(opts.bag)
-        if not select_topics(bag, opts):
-            raise BagError(f"{bag.path}: no topic left to play (check --topics/--exclude)")
+        bag = BagReader(opts.bag, validate_crcs=not opts.no_crc_check)
+        try:
+            bag.verify()  # a damaged chunk refuses the bag before anything is published
+            if not select_topics(bag, opts):
+                raise BagError(f"{bag.path}: no topic left to play (check --topics/--exclude)")
+        except BagError:
+            bag.close()
+            raise
     except BagError as err:
         print(f"replay: error: {err}", file=sys.stderr)
         return 2
@@ -221,14 +234,19 @@ def main(args: Sequence[str] | None = None) -> int:
         executor.spin_until_future_complete(node.done)
         node.stop()
         node.flush()
-        rc = 1 if node.error else 0
+        rc = 2 if node.error else 0
     except (KeyboardInterrupt, ExternalShutdownException):
-        rc = 1 if node is not None and node.error else 0
+        rc = 2 if node is not None and node.error else 0
+    except BagError as err:  # preloading read a damaged chunk (e.g. with --no-crc-check)
+        print(f"replay: error: {err}", file=sys.stderr)
+        rc = 2
     finally:
         if node is not None:
             node.stop()
             for line in _summary(node.stats):
                 print(line, flush=True)
+            if node.error:
+                print(f"replay: error: {node.error}", file=sys.stderr, flush=True)
             node.destroy_node()
         bag.close()
         rclpy.try_shutdown()

@@ -68,6 +68,7 @@ class ReplayOptions:
     quiet: bool = False
     preload_mb: float = 1024.0  # read bags up to this size (uncompressed) into memory first
     fifo_priority: int = 10  # >0: pacing thread SCHED_FIFO at this priority, if allowed
+    no_crc_check: bool = False  # skip the chunk CRC check (chunks must still decompress)
 
 
 @dataclass

@@ -108,6 +108,7 @@ def run_whatif(
     write_outputs: bool = True,
     tol: float = 1e-9,
     max_delay_s: float = 0.5,
+    validate_crcs: bool = True,
 ) -> tuple[dict[str, Any], Recording, WhatIf, WhatIf]:
     """Faithful pass (recorded parameters) then, with overrides/cables/breaks, the what-if.
 
@@ -116,7 +117,7 @@ def run_whatif(
     """
     t_wall = time.perf_counter()
     overrides = dict(overrides or {})
-    rec = load_recording(bag, initial_params=initial_params)
+    rec = load_recording(bag, initial_params=initial_params, validate_crcs=validate_crcs)
     check_values({**rec.initial, **overrides}, rec.robot)
     t_loaded = time.perf_counter()
     faithful = reevaluate(rec, tol=tol, max_delay_s=max_delay_s)
@@ -256,6 +257,11 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="exit 1 unless the recorded parameters reproduce the bag",
     )
+    ap.add_argument(
+        "--no-crc-check",
+        action="store_true",
+        help="read chunks whose CRC does not match (they still have to decompress)",
+    )
     return ap
 
 
@@ -275,9 +281,10 @@ def main(argv: Sequence[str] | None = None) -> int:
             out=args.output,
             tol=args.tol,
             max_delay_s=args.max_delay,
+            validate_crcs=not args.no_crc_check,
         )
     except (WhatIfError, CdprError, BagError) as err:
-        print(f"whatif: {err}", file=sys.stderr)
+        print(f"whatif: error: {err}", file=sys.stderr)
         return 2
     print(format_summary(summary))
     return 1 if args.check and not summary["faithful_ok"] else 0

@@ -130,11 +130,16 @@ def _param_event_values(msg: Any) -> dict[str, Any]:
 
 
 def load_recording(
-    path: str | Path, *, initial_params: Mapping[str, Any] | None = None, node: str = FORCE_NODE
+    path: str | Path,
+    *,
+    initial_params: Mapping[str, Any] | None = None,
+    node: str = FORCE_NODE,
+    validate_crcs: bool = True,
 ) -> Recording:
     """Read setpoints, states, parameter events and the starting parameters of a bag.
 
-    Raises WhatIfError when the bag has no setpoints or no starting parameters.
+    Raises WhatIfError when the bag has no setpoints or no starting parameters, or is
+    truncated or corrupt (a chunk CRC is checked unless ``validate_crcs`` is False).
     """
     from rcl_interfaces.msg import ParameterEvent
     from rclpy.serialization import deserialize_message
@@ -143,7 +148,7 @@ def load_recording(
 
     path = Path(path)
     try:
-        reader = BagReader(path)
+        reader = BagReader(path, validate_crcs=validate_crcs)
     except BagError as err:
         raise WhatIfError(str(err)) from err
     notes: list[str] = []
