@@ -18,6 +18,10 @@ Subscribes *raw* (serialised CDR bytes, no deserialisation) to every topic of
   services, bounded timeouts), the recorder options and every ``--meta key=value``.
   ``/parameter_events`` is recorded, so later parameter changes are in the bag too.
 - SIGINT, SIGTERM or ``--duration`` close a valid file (summary and ``rosbag2`` record written).
+- Crash-bounded: the header and a first ``cdpr_run`` record are on disk at the start, each
+  topic's schema and channel with its first message, and chunks close every
+  ``--chunk-duration`` (0.2 s) of data and are flushed (``--fsync``: synced), so a SIGKILL
+  loses at most that; ``bagrecover`` turns the killed file into a valid bag.
 
 Usage::
 
@@ -85,6 +89,8 @@ class RecorderOptions:
     fifo_priority: int = 0  # >0: whole process (executor and DDS threads) SCHED_FIFO
     cpu_affinity: tuple[int, ...] = ()  # CPUs of the whole process; (): all
     compression: str = "zstd"
+    chunk_duration: float = 0.2  # s of data per chunk at most (what a SIGKILL can lose)
+    fsync: bool = False  # fsync each chunk (power loss), not only flush it to the OS
 
 
 def _split_topic(arg: str) -> tuple[str, str | None]:
@@ -180,7 +186,13 @@ class Recorder(Node):
             if self.opts.output
             else default_output_path(self.opts.output_dir, self.opts.prefix)
         )
-        self.writer = BagWriter(out, compression=self.opts.compression, library=NODE_NAME)
+        self.writer = BagWriter(
+            out,
+            compression=self.opts.compression,
+            library=NODE_NAME,
+            chunk_duration=self.opts.chunk_duration,
+            fsync=self.opts.fsync,
+        )
         self.path = out
         self.done: Future = Future()
         self._sinks: dict[str, _TopicSink] = {}
@@ -196,6 +208,12 @@ class Recorder(Node):
                 self._pending_extra.append(name)  # type from the graph after discovery
             else:
                 self._subscribe_extra(name, type_name)
+        # On disk within ms of the start: header (BagWriter) and a first cdpr_run record
+        # (no parameters yet; the complete one follows the query and wins: last record).
+        self.write_run_metadata({}, ["not queried yet (the recorder stopped first)"])
+        if self.opts.chunk_duration > 0:
+            period = min(0.05, self.opts.chunk_duration / 4)
+            self._chunk_timer = self.create_timer(period, self._on_chunk_timer)
         if self.opts.duration > 0:
             self._stop_timer = self.create_timer(self.opts.duration, self._on_duration)
         if self.opts.cpu_affinity and (why := pin_process(self.opts.cpu_affinity)):
@@ -326,6 +344,8 @@ class Recorder(Node):
                     "duration": o.duration,
                     "executor": o.executor,
                     "compression": o.compression,
+                    "chunk_duration": o.chunk_duration,
+                    "fsync": o.fsync,
                     "extra_topics": list(o.topics),
                 },
                 sort_keys=True,
@@ -334,6 +354,10 @@ class Recorder(Node):
         }
         record.update(o.meta)
         self.writer.add_metadata("cdpr_run", record)
+
+    def _on_chunk_timer(self) -> None:
+        if not self.writer.closed:
+            self.writer.poll()
 
     # -- stopping -------------------------------------------------------------------------
     def _on_duration(self) -> None:
@@ -420,6 +444,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--executor", choices=("single", "events"), default=d.executor)
     p.add_argument("--compression", choices=("zstd", "lz4", "none"), default=d.compression)
     p.add_argument(
+        "--chunk-duration",
+        type=float,
+        default=d.chunk_duration,
+        metavar="SEC",
+        help="close a chunk after SEC s of data: the most a killed recorder loses [0.2]; "
+        "0: by size only (1 MiB)",
+    )
+    p.add_argument(
+        "--fsync",
+        action="store_true",
+        help="fsync every chunk to the disk (survives power loss; costs a sync per chunk)",
+    )
+    p.add_argument(
         "--cpu-affinity",
         type=int,
         nargs="*",
@@ -454,6 +491,8 @@ def parse_args(argv: Sequence[str]) -> tuple[RecorderOptions, set[str]]:
         param_timeout=ns.param_timeout,
         executor=ns.executor,
         compression=ns.compression,
+        chunk_duration=ns.chunk_duration,
+        fsync=ns.fsync,
         fifo_priority=ns.fifo_priority,
         cpu_affinity=tuple(ns.cpu_affinity),
     )

@@ -228,6 +228,9 @@ def test_recorder_records_all_topics_byte_identical(ros_domain: int, tmp_path: P
         assert "/cdpr_sim_node: not running" in run["parameter_nodes_missing"]
         info = bag.bag_metadata
         assert info["version"] == 9 and info["message_count"] == bag.message_count
+        # the rosbag2 record names the file it is in (a rosbag2 folder built from it works)
+        assert info["relative_file_paths"] == [out.name]
+        assert [f["path"] for f in info["files"]] == [out.name]
 
 
 def test_recorder_duration_and_ros_parameters(ros_domain: int, tmp_path: Path) -> None:
@@ -243,6 +246,7 @@ def test_recorder_duration_and_ros_parameters(ros_domain: int, tmp_path: Path) -
     with BagReader(path) as bag:
         assert set(bag.message_counts) == {s.name for s in topics.TOPICS}
         assert bag.message_count == 0
+        assert bag.bag_metadata["relative_file_paths"] == [path.name]
 
 
 def test_recorder_sigterm_closes_valid_file(ros_domain: int, tmp_path: Path) -> None:
@@ -275,3 +279,53 @@ def test_recorder_bad_output_exits_2(ros_domain: int, tmp_path: Path) -> None:
         assert rec.popen.wait(timeout=20) == 2
         assert "file exists" in rec.output()
     assert existing.read_bytes() == b"keep me"
+
+
+def test_recorder_sigkill_loses_at_most_a_chunk(ros_domain: int, tmp_path: Path) -> None:
+    """kill -9: what is on disk is recoverable and ends <= 0.3 s before the kill (#17); a
+    kill right after 'recording' leaves header and run metadata, not an empty file."""
+    from cdpr_tools.bag import BagTruncatedError, recover
+
+    early = tmp_path / "early.mcap"
+    rec = start_recorder(early, tmp_path, "--param-nodes", name="rec_early")
+    try:
+        rec.wait_for_output("recording\n", timeout=15)
+        rec.popen.send_signal(signal.SIGKILL)
+        rec.popen.wait(timeout=10)
+    finally:
+        rec.stop()
+    with pytest.raises(BagTruncatedError):
+        BagReader(early)
+    report = recover(early, tmp_path / "early_rec.mcap")
+    with BagReader(tmp_path / "early_rec.mcap") as bag:
+        assert "cdpr_run" in bag.metadata and report.output.exists()
+
+    out = tmp_path / "killed.mcap"
+    with ros_context(ros_domain) as ctx:
+        node = Node("talker", context=ctx)
+        pubs = [node.create_publisher(t, s.name, s.qos) for s, t in STREAMS]
+        rec = start_recorder(out, tmp_path, "--param-nodes", name="rec_kill")
+        try:
+            wait_matched(pubs)
+            rec.wait_for_output("recording\n", timeout=15)
+            payloads = [stream_payloads(i) for i in range(3000)]
+            paced(
+                3000,
+                2000.0,
+                lambda i: [p.publish(d) for p, d in zip(pubs, payloads[i], strict=True)],
+            )
+            t_kill = time.time_ns()
+            rec.popen.send_signal(signal.SIGKILL)
+            rec.popen.wait(timeout=10)
+        finally:
+            rec.stop()
+            node.destroy_node()
+    report = recover(out, tmp_path / "recovered.mcap")
+    assert report.damage is not None and report.damage.kind == "truncated"
+    with BagReader(tmp_path / "recovered.mcap") as bag:
+        counts = bag.message_counts
+        end = bag.end_time_ns
+    lag = (t_kill - end) / 1e9
+    assert lag <= 0.3, f"recovered data ends {lag:.3f} s before the kill; {report.lines()}"
+    for spec, _ in STREAMS:
+        assert counts[spec.name] >= 3000 - 0.3 * 2000, (spec.name, counts)
