@@ -13,6 +13,10 @@ Subscribes *raw* (serialised CDR bytes, no deserialisation) to every topic of
 - Each channel is registered at its first message with the QoS profiles the publishers offer
   (``get_publishers_info_by_topic``, as rosbag2 records them); topics without messages are
   registered at close with their topics.py QoS, so every topic is in the bag.
+- Loss accounting: the setpoint's ``cycle``, the state's ``step`` and the effort array's
+  ``layout.data_offset`` (its setpoint's cycle) are read from the CDR bytes of each message
+  (:mod:`cdpr_tools.loss`); the final log line and a ``cdpr_loss`` metadata record say per
+  topic how many came and how many are missing between them.
 - A ``cdpr_run`` metadata record holds the parameters of ``/cdpr_force_node`` and
   ``/cdpr_sim_node`` (queried once at start through the standard ListParameters/GetParameters
   services, bounded timeouts), the recorder options and every ``--meta key=value``.
@@ -37,6 +41,7 @@ import importlib
 import os
 import signal
 import socket
+import struct
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -58,6 +63,7 @@ from rclpy.task import Future
 from cdpr_ros_common import topics as topic_table
 from cdpr_ros_common.realtime import pin_process
 from cdpr_tools.bag import BagError, BagWriter, normalize_type_name
+from cdpr_tools.loss import COUNTED, GapCount
 from cdpr_tools.procs import split_ros_args
 
 __all__ = ["Recorder", "RecorderOptions", "main", "parse_args"]
@@ -145,7 +151,7 @@ def default_output_path(output_dir: str, prefix: str, now: dt.datetime | None = 
 class _TopicSink:
     """Raw subscription callback of one topic: registers the channel at the first message."""
 
-    __slots__ = ("fallback_qos", "name", "node", "type_name", "write")
+    __slots__ = ("_counter", "fallback_qos", "gaps", "name", "node", "type_name", "write")
 
     def __init__(self, node: Recorder, name: str, type_name: str, fallback_qos: QoSProfile):
         self.node = node
@@ -153,19 +159,32 @@ class _TopicSink:
         self.type_name = type_name
         self.fallback_qos = fallback_qos
         self.write: Callable[..., None] = self._first
+        counted = COUNTED.get(normalize_type_name(type_name))
+        self._counter = counted[0] if counted else None
+        self.gaps: GapCount | None = GapCount(modulus=counted[1]) if counted else None
 
     def _first(self, data: bytes, info: dict[str, Any] | None = None) -> None:
         self.node.register_topic(self.name)
         self.write = self._write_info if info is not None else self._write_now
         self.write(data, info)
 
+    def _count(self, data: bytes) -> None:
+        try:
+            self.gaps.feed(self._counter(data))  # type: ignore[misc, union-attr]
+        except (struct.error, IndexError):
+            self.gaps.unreadable += 1  # type: ignore[union-attr]
+
     def _write_info(self, data: bytes, info: dict[str, Any]) -> None:
         recv = info["received_timestamp"] or time.time_ns()
         self.node.writer.write(self.name, data, recv, info["source_timestamp"] or recv)
+        if self._counter is not None:
+            self._count(data)
 
     def _write_now(self, data: bytes, info: object = None) -> None:
         now = time.time_ns()
         self.node.writer.write(self.name, data, now, now)
+        if self._counter is not None:
+            self._count(data)
 
     # rclpy picks the callback signature: two arguments -> it passes the message info.
     def with_info(self, data: bytes, info: dict[str, Any]) -> None:
@@ -385,12 +404,24 @@ class Recorder(Node):
                     taken += 1
         return taken
 
+    def losses(self) -> dict[str, str]:
+        """Per counted topic (setpoint cycle, state step, effort data_offset): what came and
+        what is missing between the first and the last counter received."""
+        return {
+            name: sink.gaps.summary()
+            for name, sink in self._sinks.items()
+            if sink.gaps is not None and sink.gaps.received
+        }
+
     def finish(self) -> Path:
-        """Register message-less topics and close the file; idempotent. Returns its path."""
+        """Register message-less topics, store the ``cdpr_loss`` record and close the file;
+        idempotent. Returns its path."""
         if self._finished:
             return self.path
         self._finished = True
         try:
+            if not self.writer.closed:
+                self.writer.add_metadata("cdpr_loss", self.losses())
             for name, sink in self._sinks.items():
                 if not self.writer.has_topic(name):
                     try:
@@ -559,9 +590,10 @@ def main(args: Sequence[str] | None = None) -> int:
             drained = node.drain() if node.context.ok() else 0
             path = node.finish()
             counts = node.writer.message_counts
+            lost = "; ".join(f"{t}: {v}" for t, v in node.losses().items()) or "none counted"
             print(
                 f"recorder: wrote {sum(counts.values())} messages to {path} "
-                f"({drained} taken at the stop)",
+                f"({drained} taken at the stop); {lost}",
                 flush=True,
             )
             node.destroy_node()

@@ -272,3 +272,57 @@ def test_sample_bag_names_its_own_file() -> None:
         info = r.bag_metadata
     assert info["relative_file_paths"] == [sample.name]
     assert [f["path"] for f in info["files"]] == [sample.name]
+
+
+# --------------------------------------------------------------------------- loss accounting
+def test_counters_read_from_cdr_match_rclpy_decoding() -> None:
+    import numpy as np
+    from rclpy.serialization import deserialize_message
+    from std_msgs.msg import MultiArrayDimension
+
+    from cdpr_msgs.msg import PlatformState, WinchSetpoint
+    from cdpr_tools.loss import effort_cycle, setpoint_cycle, state_step
+
+    rng = np.random.default_rng(17)
+
+    def n(k: int = 9) -> int:
+        return int(rng.integers(0, k))
+
+    for _ in range(200):
+        c = int(rng.integers(0, 2**63))
+        sp = WinchSetpoint(
+            cycle=c, forces=list(rng.normal(size=n())), cable_active=[True] * n(),
+            method_name="x" * n(13), desired_wrench=list(rng.normal(size=n(7))),
+            achieved_wrench=list(rng.normal(size=n(7))), residual_norm=1.5,
+        )  # fmt: skip
+        sp.header.frame_id = "f" * n()
+        st = PlatformState(
+            step=c, rpy=list(rng.normal(size=n(4))), rpy_rate=list(rng.normal(size=n(4))),
+            dof=3, cable_intact=[False] * n(), applied_forces=list(rng.normal(size=n())),
+            command_age=-1.0, drive_state=2,
+        )  # fmt: skip
+        st.header.frame_id = "b" * n()
+        ef = Float64MultiArray(data=list(rng.normal(size=n())))
+        ef.layout.dim = [MultiArrayDimension(label="c" * n(), size=5, stride=5)] * n(3)
+        ef.layout.data_offset = c % 2**32
+        for msg, walk, field in (
+            (sp, setpoint_cycle, "cycle"), (st, state_step, "step"), (ef, effort_cycle, None)
+        ):  # fmt: skip
+            cdr = serialize_message(msg)
+            decoded = deserialize_message(cdr, type(msg))
+            want = getattr(decoded, field) if field else decoded.layout.data_offset
+            assert walk(cdr) == want
+
+
+def test_gap_count_counts_missing_counters_and_wraps() -> None:
+    from cdpr_tools.loss import GapCount
+
+    g = GapCount()
+    for v in [5, 6, 7, 10, 11, 11, 20]:
+        g.feed(v)
+    assert (g.received, g.gaps, g.missing, g.backwards) == (7, 2, 2 + 8, 1)
+    w = GapCount(modulus=1 << 32)
+    for v in [2**32 - 2, 2**32 - 1, 0, 2]:
+        w.feed(v)
+    assert (w.gaps, w.missing, w.backwards) == (1, 1, 0)
+    assert w.summary() == "received 4, missing 1 in 1 gaps"

@@ -86,6 +86,14 @@ def test_bag_is_complete_and_opens_with_the_mcap_reader(rescue_run):
     by_topic = {summary.channels[k].topic: v for k, v in stats.items()}
     assert by_topic[topics.STATE.name] == len(steps) == run.counts[topics.STATE.name]
     assert by_topic[topics.SETPOINT.name] == len(cycles)
+    # each effort array carries its setpoint's cycle (layout.data_offset): countable (#17)
+    with open(bag, "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        offsets = [
+            m.layout.data_offset
+            for _, _, _, m in reader.iter_decoded_messages(topics=[topics.EFFORT_COMMANDS.name])
+        ]
+    assert offsets == [c % 2**32 for c in cycles]
 
 
 def _counters(bag) -> tuple[list[int], list[int]]:
