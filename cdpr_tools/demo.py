@@ -21,14 +21,25 @@ from cdpr_tools.run_analysis import format_summary, load_run, plot_fig6, summari
 
 
 def run_demo(
-    params_file: Path, out_dir: Path, bag_prefix: str, domain_id: int, timeout_s: float = 60.0
+    params_file: Path,
+    out_dir: Path,
+    bag_prefix: str,
+    domain_id: int,
+    timeout_s: float = 60.0,
+    bag_name: str = "",
 ) -> tuple[Path, dict]:
-    """Run the three nodes until the simulator ends; return the bag path and the summary."""
+    """Run the three nodes until the simulator ends; return the bag path and the summary.
+
+    The bag is ``<bag_prefix>_<timestamp>.mcap``, or ``<bag_name>.mcap``: recorded under its
+    final name, so that its rosbag2 record and the plot title name it (never rename a bag).
+    """
     params = yaml.safe_load(params_file.read_text())
     fp = params["cdpr_force_node"]["ros__parameters"]
     bag_dir = out_dir
     stamp = time.strftime("%Y%m%d_%H%M%S")
-    bag = bag_dir / f"{bag_prefix}_{stamp}.mcap"
+    bag = bag_dir / f"{bag_name or f'{bag_prefix}_{stamp}'}.mcap"
+    if bag_name:
+        bag.unlink(missing_ok=True)  # the recorder refuses to overwrite
     log_dir = out_dir / f"logs_{stamp}"
     ros_args = ["--ros-args", "--params-file", str(params_file)]
     # The force node first, so the recorder finds it and stores its parameters; the sim
@@ -85,11 +96,19 @@ def main(argv: list[str] | None = None) -> int:
     )
     ap.add_argument("--out", type=Path, default=ROOT / "bags", help="bag/plot directory")
     ap.add_argument("--prefix", default="rescue_r2", help="bag file name prefix")
+    ap.add_argument(
+        "--name",
+        default="",
+        help="exact bag file name without .mcap, e.g. sample_rescue_r2 for the committed "
+        "sample (an existing one is replaced) [<prefix>_<timestamp>]",
+    )
     ap.add_argument("--domain-id", type=int, default=0, help="ROS_DOMAIN_ID (0: pick one)")
     args = ap.parse_args(argv)
     domain = args.domain_id or free_domain_id()
     print(f"demo: nodes on ROS_DOMAIN_ID={domain}, localhost discovery only")
-    _bag, summary = run_demo(args.params.resolve(), args.out.resolve(), args.prefix, domain)
+    _bag, summary = run_demo(
+        args.params.resolve(), args.out.resolve(), args.prefix, domain, bag_name=args.name
+    )
     print(format_summary(summary))
     print(f"bag  : {summary['bag']}")
     print(f"plot : {summary['plot']}")

@@ -1,0 +1,106 @@
+"""Kill benchmark of the recorder (issue #17): how much does a ``kill -9`` lose?
+
+Runs sim_node and force_node (the r = 2 rescue, then holding, 3 x 2 kHz streams) as
+processes, and --runs times starts the recorder, waits until it logs "recording", waits a
+random 0..--max-wait s, SIGKILLs it, recovers the file with ``bagrecover``'s
+:func:`cdpr_tools.bag.recover` and measures how far before the kill the recovered data ends
+(kill wall time minus the last recovered log time). Goal: <= 0.3 s in every run, never an
+empty file (a kill right after "recording" included: the random wait starts at 0).
+
+Run: .venv/bin/python bench/bag_kill.py [--runs 20] [--max-wait 4] [--fsync] [--keep DIR]
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import random
+import signal
+import statistics
+import tempfile
+import time
+from pathlib import Path
+
+from cdpr_tools.bag import BagReader, recover
+from cdpr_tools.procs import ROOT, NodeProcess, free_domain_id
+
+PARAMS = ROOT / "config/params/paper_r2_rescue.yaml"
+
+
+def _wait_for(proc: NodeProcess, text: str, timeout: float) -> None:
+    deadline = time.monotonic() + timeout
+    while text not in proc.log():
+        if not proc.running() or time.monotonic() > deadline:
+            raise RuntimeError(f"{proc.name}: no {text!r}; log {proc.log_path}")
+        time.sleep(0.005)
+
+
+def one_run(k: int, domain: int, out: Path, max_wait: float, extra: list[str]) -> dict:
+    """Start, kill and recover one recording; returns its figures."""
+    bag = out / f"kill_{k:02d}.mcap"
+    rec = NodeProcess(
+        "recorder",
+        ["-o", str(bag), "--discovery-wait", "0.5", *extra, "--ros-args", "--params-file",
+         str(PARAMS)],
+        domain,
+        out / f"logs_{k:02d}",
+    )  # fmt: skip
+    try:
+        _wait_for(rec, "recording\n", 120.0)
+        time.sleep(random.uniform(0.0, max_wait))
+        t_kill = time.time_ns()
+        os.killpg(rec.proc.pid, signal.SIGKILL)
+        rec.proc.wait(5)
+    finally:
+        rec.stop()
+    size = bag.stat().st_size
+    fixed = out / f"kill_{k:02d}_recovered.mcap"
+    report = recover(bag, fixed)
+    with BagReader(fixed) as r:
+        end = r.end_time_ns
+        n = r.message_count
+        has_run = "cdpr_run" in r.metadata
+    lag = (t_kill - end) / 1e9 if n else float("inf")
+    return {"size": size, "messages": n, "lag_s": lag, "cdpr_run": has_run, "report": report}
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--runs", type=int, default=20)
+    ap.add_argument("--max-wait", type=float, default=4.0, metavar="SEC")
+    ap.add_argument("--fsync", action="store_true", help="record with --fsync")
+    ap.add_argument("--keep", type=Path, help="keep bags and logs in DIR")
+    args = ap.parse_args()
+    out = args.keep or Path(tempfile.mkdtemp(prefix="bag_kill_"))
+    out.mkdir(parents=True, exist_ok=True)
+    domain = free_domain_id()
+    base = ["--ros-args", "--params-file", str(PARAMS)]
+    force = NodeProcess("force_node", base, domain, out)
+    time.sleep(1.0)
+    sim = NodeProcess("sim_node", [*base, "-p", "max_duration:=100000.0"], domain, out)
+    lags: list[float] = []
+    try:
+        time.sleep(3.0)
+        for k in range(args.runs):
+            r = one_run(k, domain, out, args.max_wait, ["--fsync"] if args.fsync else [])
+            lags.append(r["lag_s"])
+            print(
+                f"run {k:2d}: file {r['size']:9d} B, recovered {r['messages']:6d} messages, "
+                f"cdpr_run {'yes' if r['cdpr_run'] else 'NO'}, "
+                f"ends {r['lag_s'] * 1e3:7.1f} ms before the kill",
+                flush=True,
+            )
+    finally:
+        sim.stop()
+        force.stop()
+    ok = sum(lag <= 0.3 for lag in lags)
+    print(
+        f"bag_kill: {len(lags)} kills, recovered data ends before the kill by "
+        f"median {statistics.median(lags) * 1e3:.1f} ms, max {max(lags) * 1e3:.1f} ms; "
+        f"{ok}/{len(lags)} within 0.3 s; load average {os.getloadavg()[0]:.1f}; files in {out}"
+    )
+    return 0 if ok == len(lags) else 1
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
