@@ -43,6 +43,7 @@ __all__ = ["Damage", "RecoverReport", "chunk_records", "diagnose", "recover", "s
 _OPCODES = {int(o): o.name.lower() for o in Opcode}
 _RECORD_HEAD = 9  # opcode (1) + length (8)
 _CHUNK_TIMES = 16  # message_start_time, message_end_time
+_LENGTH_LIMIT = 4 << 30  # mcap's StreamReader record_size_limit: a longer one is not data
 
 
 @dataclass(frozen=True)
@@ -140,10 +141,17 @@ def scan(path: str | os.PathLike[str], *, validate_crcs: bool = True) -> Iterato
                 yield ScanEvent(pos, damage=Damage("corrupt", pos, what), end=True)
                 return
             left = size - pos - _RECORD_HEAD
+            if length > _LENGTH_LIMIT:
+                what = f"the {name or 'unknown'} record at byte {pos} claims {length} bytes"
+                yield ScanEvent(pos, damage=Damage("corrupt", pos, what), end=True)
+                return
             if length > left:
                 yield ScanEvent(pos, damage=_cut_record(f, name, pos, length, left), end=True)
                 return
             body = f.read(length)
+            if name is None:  # a user record (opcode >= 0x80): skipped, as readers do
+                pos += _RECORD_HEAD + length
+                continue
             try:
                 record = next(
                     StreamReader(

@@ -153,6 +153,18 @@ def test_garbage_record_says_corrupt(tmp_path: Path) -> None:
         bag.BagReader(p)
 
 
+def test_absurd_record_length_says_corrupt_not_truncated(tmp_path: Path) -> None:
+    p = tmp_path / "len.mcap"
+    _write(p, 300)
+    start, _ = _chunk_offsets(p)[0]
+    data = bytearray(p.read_bytes())
+    data[start + 1 : start + 9] = struct.pack("<Q", 3152281527657098220)
+    data[-1] ^= 0xFF
+    p.write_bytes(bytes(data))
+    with pytest.raises(bag.BagCorruptError, match=rf"chunk record at byte {start} claims "):
+        bag.BagReader(p)
+
+
 # --------------------------------------------------------------------------- bagrecover
 def _killed_copy(tmp_path: Path, n: int) -> tuple[Path, list, bag.BagWriter]:
     """The bytes a writer left on disk at a kill (no close): copied while it is open."""
