@@ -139,6 +139,47 @@ def test_a_recorder_the_os_stalls_for_0_4_s_loses_nothing(ros_domain, tmp_path):
     _assert_no_gaps(steps, cycles)
 
 
+def test_recorder_beside_two_cpu_hogs_counts_its_losses(ros_domain, tmp_path):
+    """Two CPU-bound processes beside the three nodes (#17): the recorder's cdpr_loss record
+    agrees with the gaps of the recorded counters (decoded by mcap_ros2 here) and is printed.
+    Not asserted yet: that nothing is lost. Measured on the shared 2-core machine (load ~8
+    before the hogs), two runs: 55 % / 41 % of setpoints and 63 % / 15 % of states missing,
+    which the writers' depths of topics.py (2000 / 500) do not cover."""
+    import subprocess
+    import sys
+
+    from cdpr_tools.bag import BagReader
+
+    base = ["--ros-args", "--params-file", str(PARAMS)]
+    bag = tmp_path / "loaded.mcap"
+    hogs = [
+        subprocess.Popen([sys.executable, "-c", "while True: pass"], start_new_session=True)
+        for _ in range(2)
+    ]
+    force = NodeProcess("force_node", base, ros_domain, tmp_path)
+    rec = NodeProcess("recorder", ["-o", str(bag), *base], ros_domain, tmp_path)
+    sim = NodeProcess("sim_node", [*base, "-p", "max_duration:=5.0"], ros_domain, tmp_path)
+    try:
+        assert sim.wait(90.0) == 0, sim.log()[-2000:]
+    finally:
+        for p in (sim, force, rec):
+            p.stop()
+        for h in hogs:
+            h.kill()
+            h.wait(5)
+    steps, cycles = _counters(bag)
+    with BagReader(bag) as r:
+        loss = r.metadata["cdpr_loss"]
+    missing_steps = int(np.sum(np.diff(steps) - 1))
+    missing_cycles = int(np.sum(np.diff(cycles) - 1))
+    print(f"beside 2 CPU hogs: {loss}")
+    assert loss[topics.STATE.name].startswith(f"received {len(steps)}, missing {missing_steps} ")
+    assert loss[topics.SETPOINT.name].startswith(
+        f"received {len(cycles)}, missing {missing_cycles} "
+    )
+    assert loss[topics.EFFORT_COMMANDS.name].startswith("received ")
+
+
 @contextmanager
 def _probe(name: str) -> Iterator[tuple[Node, list[WinchSetpoint]]]:
     """A test node in a context of its own, collecting the force node's setpoints."""
