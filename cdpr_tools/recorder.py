@@ -13,11 +13,19 @@ Subscribes *raw* (serialised CDR bytes, no deserialisation) to every topic of
 - Each channel is registered at its first message with the QoS profiles the publishers offer
   (``get_publishers_info_by_topic``, as rosbag2 records them); topics without messages are
   registered at close with their topics.py QoS, so every topic is in the bag.
+- Loss accounting: the setpoint's ``cycle``, the state's ``step`` and the effort array's
+  ``layout.data_offset`` (its setpoint's cycle) are read from the CDR bytes of each message
+  (:mod:`cdpr_tools.loss`); the final log line and a ``cdpr_loss`` metadata record say per
+  topic how many came and how many are missing between them.
 - A ``cdpr_run`` metadata record holds the parameters of ``/cdpr_force_node`` and
   ``/cdpr_sim_node`` (queried once at start through the standard ListParameters/GetParameters
   services, bounded timeouts), the recorder options and every ``--meta key=value``.
   ``/parameter_events`` is recorded, so later parameter changes are in the bag too.
 - SIGINT, SIGTERM or ``--duration`` close a valid file (summary and ``rosbag2`` record written).
+- Crash-bounded: the header and a first ``cdpr_run`` record are on disk at the start, each
+  topic's schema and channel with its first message, and chunks close every
+  ``--chunk-duration`` (0.2 s) of data and are flushed (``--fsync``: synced), so a SIGKILL
+  loses at most that; ``bagrecover`` turns the killed file into a valid bag.
 
 Usage::
 
@@ -33,6 +41,7 @@ import importlib
 import os
 import signal
 import socket
+import struct
 import sys
 import time
 from collections.abc import Callable, Sequence
@@ -60,6 +69,7 @@ from cdpr_ros_common.config_errors import (
 )
 from cdpr_ros_common.realtime import pin_process
 from cdpr_tools.bag import BagError, BagWriter, normalize_type_name
+from cdpr_tools.loss import COUNTED, GapCount
 from cdpr_tools.procs import split_ros_args
 
 __all__ = ["Recorder", "RecorderOptions", "main", "parse_args"]
@@ -91,6 +101,8 @@ class RecorderOptions:
     fifo_priority: int = 0  # >0: whole process (executor and DDS threads) SCHED_FIFO
     cpu_affinity: tuple[int, ...] = ()  # CPUs of the whole process; (): all
     compression: str = "zstd"
+    chunk_duration: float = 0.2  # s of data per chunk at most (what a SIGKILL can lose)
+    fsync: bool = False  # fsync each chunk (power loss), not only flush it to the OS
 
 
 def _split_topic(arg: str) -> tuple[str, str | None]:
@@ -145,7 +157,7 @@ def default_output_path(output_dir: str, prefix: str, now: dt.datetime | None = 
 class _TopicSink:
     """Raw subscription callback of one topic: registers the channel at the first message."""
 
-    __slots__ = ("fallback_qos", "name", "node", "type_name", "write")
+    __slots__ = ("_counter", "fallback_qos", "gaps", "name", "node", "type_name", "write")
 
     def __init__(self, node: Recorder, name: str, type_name: str, fallback_qos: QoSProfile):
         self.node = node
@@ -153,19 +165,32 @@ class _TopicSink:
         self.type_name = type_name
         self.fallback_qos = fallback_qos
         self.write: Callable[..., None] = self._first
+        counted = COUNTED.get(normalize_type_name(type_name))
+        self._counter = counted[0] if counted else None
+        self.gaps: GapCount | None = GapCount(modulus=counted[1]) if counted else None
 
     def _first(self, data: bytes, info: dict[str, Any] | None = None) -> None:
         self.node.register_topic(self.name)
         self.write = self._write_info if info is not None else self._write_now
         self.write(data, info)
 
+    def _count(self, data: bytes) -> None:
+        try:
+            self.gaps.feed(self._counter(data))  # type: ignore[misc, union-attr]
+        except (struct.error, IndexError):
+            self.gaps.unreadable += 1  # type: ignore[union-attr]
+
     def _write_info(self, data: bytes, info: dict[str, Any]) -> None:
         recv = info["received_timestamp"] or time.time_ns()
         self.node.writer.write(self.name, data, recv, info["source_timestamp"] or recv)
+        if self._counter is not None:
+            self._count(data)
 
     def _write_now(self, data: bytes, info: object = None) -> None:
         now = time.time_ns()
         self.node.writer.write(self.name, data, now, now)
+        if self._counter is not None:
+            self._count(data)
 
     # rclpy picks the callback signature: two arguments -> it passes the message info.
     def with_info(self, data: bytes, info: dict[str, Any]) -> None:
@@ -186,7 +211,13 @@ class Recorder(Node):
             if self.opts.output
             else default_output_path(self.opts.output_dir, self.opts.prefix)
         )
-        self.writer = BagWriter(out, compression=self.opts.compression, library=NODE_NAME)
+        self.writer = BagWriter(
+            out,
+            compression=self.opts.compression,
+            library=NODE_NAME,
+            chunk_duration=self.opts.chunk_duration,
+            fsync=self.opts.fsync,
+        )
         self.path = out
         self.done: Future = Future()
         self._sinks: dict[str, _TopicSink] = {}
@@ -202,6 +233,12 @@ class Recorder(Node):
                 self._pending_extra.append(name)  # type from the graph after discovery
             else:
                 self._subscribe_extra(name, type_name)
+        # On disk within ms of the start: header (BagWriter) and a first cdpr_run record
+        # (no parameters yet; the complete one follows the query and wins: last record).
+        self.write_run_metadata({}, ["not queried yet (the recorder stopped first)"])
+        if self.opts.chunk_duration > 0:
+            period = min(0.05, self.opts.chunk_duration / 4)
+            self._chunk_timer = self.create_timer(period, self._on_chunk_timer)
         if self.opts.duration > 0:
             self._stop_timer = self.create_timer(self.opts.duration, self._on_duration)
         if self.opts.cpu_affinity and (why := pin_process(self.opts.cpu_affinity)):
@@ -333,6 +370,8 @@ class Recorder(Node):
                     "duration": o.duration,
                     "executor": o.executor,
                     "compression": o.compression,
+                    "chunk_duration": o.chunk_duration,
+                    "fsync": o.fsync,
                     "extra_topics": list(o.topics),
                 },
                 sort_keys=True,
@@ -341,6 +380,10 @@ class Recorder(Node):
         }
         record.update(o.meta)
         self.writer.add_metadata("cdpr_run", record)
+
+    def _on_chunk_timer(self) -> None:
+        if not self.writer.closed:
+            self.writer.poll()
 
     # -- stopping -------------------------------------------------------------------------
     def _on_duration(self) -> None:
@@ -368,12 +411,24 @@ class Recorder(Node):
                     taken += 1
         return taken
 
+    def losses(self) -> dict[str, str]:
+        """Per counted topic (setpoint cycle, state step, effort data_offset): what came and
+        what is missing between the first and the last counter received."""
+        return {
+            name: sink.gaps.summary()
+            for name, sink in self._sinks.items()
+            if sink.gaps is not None and sink.gaps.received
+        }
+
     def finish(self) -> Path:
-        """Register message-less topics and close the file; idempotent. Returns its path."""
+        """Register message-less topics, store the ``cdpr_loss`` record and close the file;
+        idempotent. Returns its path."""
         if self._finished:
             return self.path
         self._finished = True
         try:
+            if not self.writer.closed:
+                self.writer.add_metadata("cdpr_loss", self.losses())
             for name, sink in self._sinks.items():
                 if not self.writer.has_topic(name):
                     try:
@@ -427,6 +482,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--executor", choices=("single", "events"), default=d.executor)
     p.add_argument("--compression", choices=("zstd", "lz4", "none"), default=d.compression)
     p.add_argument(
+        "--chunk-duration",
+        type=float,
+        default=d.chunk_duration,
+        metavar="SEC",
+        help="close a chunk after SEC s of data: the most a killed recorder loses [0.2]; "
+        "0: by size only (1 MiB)",
+    )
+    p.add_argument(
+        "--fsync",
+        action="store_true",
+        help="fsync every chunk to the disk (survives power loss; costs a sync per chunk)",
+    )
+    p.add_argument(
         "--cpu-affinity",
         type=int,
         nargs="*",
@@ -461,6 +529,8 @@ def parse_args(argv: Sequence[str]) -> tuple[RecorderOptions, set[str]]:
         param_timeout=ns.param_timeout,
         executor=ns.executor,
         compression=ns.compression,
+        chunk_duration=ns.chunk_duration,
+        fsync=ns.fsync,
         fifo_priority=ns.fifo_priority,
         cpu_affinity=tuple(ns.cpu_affinity),
     )
@@ -531,9 +601,10 @@ def main(args: Sequence[str] | None = None) -> int:
             drained = node.drain() if node.context.ok() else 0
             path = node.finish()
             counts = node.writer.message_counts
+            lost = "; ".join(f"{t}: {v}" for t, v in node.losses().items()) or "none counted"
             print(
                 f"recorder: wrote {sum(counts.values())} messages to {path} "
-                f"({drained} taken at the stop)",
+                f"({drained} taken at the stop); {lost}",
                 flush=True,
             )
             node.destroy_node()

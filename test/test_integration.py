@@ -86,6 +86,14 @@ def test_bag_is_complete_and_opens_with_the_mcap_reader(rescue_run):
     by_topic = {summary.channels[k].topic: v for k, v in stats.items()}
     assert by_topic[topics.STATE.name] == len(steps) == run.counts[topics.STATE.name]
     assert by_topic[topics.SETPOINT.name] == len(cycles)
+    # each effort array carries its setpoint's cycle (layout.data_offset): countable (#17)
+    with open(bag, "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        offsets = [
+            m.layout.data_offset
+            for _, _, _, m in reader.iter_decoded_messages(topics=[topics.EFFORT_COMMANDS.name])
+        ]
+    assert offsets == [c % 2**32 for c in cycles]
 
 
 def _counters(bag) -> tuple[list[int], list[int]]:
@@ -129,6 +137,47 @@ def test_a_recorder_the_os_stalls_for_0_4_s_loses_nothing(ros_domain, tmp_path):
     steps, cycles = _counters(bag)
     assert len(steps) > 4000 and len(cycles) > 8000, (len(steps), len(cycles))
     _assert_no_gaps(steps, cycles)
+
+
+def test_recorder_beside_two_cpu_hogs_counts_its_losses(ros_domain, tmp_path):
+    """Two CPU-bound processes beside the three nodes (#17): the recorder's cdpr_loss record
+    agrees with the gaps of the recorded counters (decoded by mcap_ros2 here) and is printed.
+    Not asserted yet: that nothing is lost. Measured on the shared 2-core machine (load ~8
+    before the hogs), two runs: 55 % / 41 % of setpoints and 63 % / 15 % of states missing,
+    which the writers' depths of topics.py (2000 / 500) do not cover."""
+    import subprocess
+    import sys
+
+    from cdpr_tools.bag import BagReader
+
+    base = ["--ros-args", "--params-file", str(PARAMS)]
+    bag = tmp_path / "loaded.mcap"
+    hogs = [
+        subprocess.Popen([sys.executable, "-c", "while True: pass"], start_new_session=True)
+        for _ in range(2)
+    ]
+    force = NodeProcess("force_node", base, ros_domain, tmp_path)
+    rec = NodeProcess("recorder", ["-o", str(bag), *base], ros_domain, tmp_path)
+    sim = NodeProcess("sim_node", [*base, "-p", "max_duration:=5.0"], ros_domain, tmp_path)
+    try:
+        assert sim.wait(90.0) == 0, sim.log()[-2000:]
+    finally:
+        for p in (sim, force, rec):
+            p.stop()
+        for h in hogs:
+            h.kill()
+            h.wait(5)
+    steps, cycles = _counters(bag)
+    with BagReader(bag) as r:
+        loss = r.metadata["cdpr_loss"]
+    missing_steps = int(np.sum(np.diff(steps) - 1))
+    missing_cycles = int(np.sum(np.diff(cycles) - 1))
+    print(f"beside 2 CPU hogs: {loss}")
+    assert loss[topics.STATE.name].startswith(f"received {len(steps)}, missing {missing_steps} ")
+    assert loss[topics.SETPOINT.name].startswith(
+        f"received {len(cycles)}, missing {missing_cycles} "
+    )
+    assert loss[topics.EFFORT_COMMANDS.name].startswith("received ")
 
 
 @contextmanager
