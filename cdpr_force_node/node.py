@@ -161,9 +161,10 @@ class ForceNode(Node):
                 PlatformState, topics.STATE.name, self._on_state, topics.REALTIME_QOS
             )
         self._take_in_tick = self._io is not None or values["loop_mode"] == "inline"
-        self.create_subscription(
-            CableBreak, topics.CABLE_BREAK.name, self._on_break, topics.CABLE_BREAK.qos
-        )
+        # Transient local: a late start still learns past breaks from the sim; volatile too:
+        # a cell's break detector publishing with default QoS (volatile) matches only that.
+        for qos in (topics.CABLE_BREAK.qos, topics.EVENT_QOS):
+            self.create_subscription(CableBreak, topics.CABLE_BREAK.name, self._on_break, qos)
         if values["loop_mode"] != "thread":
             # thread mode: the loop thread publishes them between two cycles (_run_loop)
             self.create_timer(_DIAG_PERIOD, self._publish_diagnostics)
@@ -328,6 +329,8 @@ class ForceNode(Node):
                 f"(robot has 0..{self.robot.m - 1}); ignored"
             )
             return
+        if msg.cable_index in self._broken or msg.cable_index in self._pending_breaks:
+            return  # the same event on the second subscription
         self.get_logger().warn(f"cable {msg.cable_index} broke ({msg.reason}): removing it")
         self._pending_breaks.append(int(msg.cable_index))
 

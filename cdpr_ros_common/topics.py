@@ -18,6 +18,7 @@ __all__ = [
     "CABLE_BREAK",
     "DIAGNOSTICS",
     "EFFORT_COMMANDS",
+    "EVENT_QOS",
     "FAST_STREAM_QOS",
     "LATCHED_QOS",
     "PARAMETER_EVENTS",
@@ -66,6 +67,10 @@ REALTIME_QOS = QoSProfile(
 )
 # Events a late joiner must still see (cable breaks).
 LATCHED_QOS = _reliable(16, DurabilityPolicy.TRANSIENT_LOCAL)
+# Events anyone may send, e.g. `ros2 topic pub --once` (reliable + volatile by default): a
+# transient-local reader does not match a volatile writer ("offering incompatible QoS ...
+# DURABILITY"), so input topics are read reliable + volatile.
+EVENT_QOS = _reliable(16)
 
 
 @dataclass(frozen=True)
@@ -77,7 +82,7 @@ class TopicSpec:
 
 STATE = TopicSpec("/cdpr/platform_state", "cdpr_msgs/msg/PlatformState", STREAM_QOS)
 CABLE_BREAK = TopicSpec("/cdpr/cable_break", "cdpr_msgs/msg/CableBreak", LATCHED_QOS)
-REQUEST_BREAK = TopicSpec("/cdpr/request_break", "std_msgs/msg/UInt16", LATCHED_QOS)
+REQUEST_BREAK = TopicSpec("/cdpr/request_break", "std_msgs/msg/UInt16", EVENT_QOS)
 SETPOINT = TopicSpec("/cdpr/winch_setpoint", "cdpr_msgs/msg/WinchSetpoint", FAST_STREAM_QOS)
 # ros2_control forward_command_controller convention: /<controller>/commands.
 EFFORT_COMMANDS = TopicSpec(
