@@ -39,6 +39,7 @@ from numpy.typing import NDArray
 from rcl_interfaces.msg import (
     SetParametersResult,
 )
+from rclpy.duration import Duration
 from rclpy.exceptions import InvalidParameterValueException
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
@@ -120,6 +121,16 @@ class SimNode(Node):
         x0 = np.array(p.initial_pose) if p.initial_pose else default_pose(robot)
         v0 = np.array(p.initial_velocity) if p.initial_velocity else None
         self.latest_state: SimState = initial_state(robot, x0, v0)
+        # The outcome: distance of the position (x, y[, z]) to the goal's; the motion time
+        # since which the platform stays within goal_tolerance (None: outside).
+        goal = np.array(p.goal_pose) if p.goal_pose else default_pose(robot)
+        self._n_pos = 3 if robot.dof == 6 else 2
+        self.goal = goal
+        self.goal_distance = float(np.linalg.norm(x0[: self._n_pos] - goal[: self._n_pos]))
+        self.goal_since: float | None = None
+        self._setpoints_seen = 0  # valid setpoints received, applied or not
+        self._safe_holds_seen = 0
+        self._wait_note = ""  # what the hold waits for, logged when it changes
         # The setpoint the drives hold: (forces [N], stamp of the state it answers [ns]);
         # one tuple, so the stepping thread never sees forces and stamp of two setpoints.
         self._command: tuple[FloatArray, int] | None = None
@@ -253,10 +264,12 @@ class SimNode(Node):
                 "setpoint has negative forces: applied as 0 N (cables cannot push)",
                 throttle_duration_sec=_WARN_PERIOD_S,
             )
+        self._setpoints_seen += 1
         if self._command is None and (
             method == WinchSetpoint.METHOD_SAFE_HOLD
             or self._pub_state.get_subscription_count() < self.rt_params.wait_for_subscribers
         ):
+            self._safe_holds_seen += method == WinchSetpoint.METHOD_SAFE_HOLD
             return  # controller without state yet, or a listener not matched: keep holding
         if (self._awaited_stamp_ns - state_stamp_ns) * 1e-9 > self.rt_params.max_command_age:
             self._stale_setpoints += 1  # a backlog's answer to a long-gone state
@@ -328,6 +341,7 @@ class SimNode(Node):
                 if self._io is not None:
                     self._take_setpoints()
                 self._step_once(p, dt, stamp0 + self.step * dt_ns)
+                self._track_goal(p)
                 self.step += 1
                 if self.step % p.publish_every == 0:
                     self._publish_state(stamp0 + self.step * dt_ns)
@@ -336,7 +350,7 @@ class SimNode(Node):
                 held = self._command is not None
                 if p.hold_timeout > 0.0 and not held and self.step * dt >= p.hold_timeout:
                     self.exit_code = 3
-                    self.get_logger().error(f"no controller setpoint after {p.hold_timeout} s")
+                    self.get_logger().error(self.hold_reason(p))
                     break
                 deadline = anchor + round((self.step - anchor_step) * dt_ns / rtf)
                 remaining = deadline - time.monotonic_ns()
@@ -362,6 +376,55 @@ class SimNode(Node):
             raise
         finally:
             self.finished.set()
+
+    def _track_goal(self, p: Params) -> None:
+        """Distance to the goal and the motion time since which it is within tolerance."""
+        x, n = self.latest_state.x, self._n_pos
+        d = math.dist(x[:n].tolist(), self.goal[:n].tolist())
+        self.goal_distance = d
+        if d > p.goal_tolerance:
+            self.goal_since = None
+        elif self.goal_since is None:
+            self.goal_since = self.latest_state.t
+
+    def outcome(self) -> str:
+        """How the run ended: goal reached or not, final distance, time to goal."""
+        p, d = self.rt_params, self.goal_distance
+        goal = np.round(self.goal[: self._n_pos], 6).tolist()
+        if self._command is None and p.hold_until_first_setpoint:
+            return f"no motion (held, no setpoint applied); distance to goal {goal} m {d:.4f} m"
+        if self.goal_since is None:
+            return (
+                f"goal {goal} m NOT reached: final distance {d:.4f} m "
+                f"(goal_tolerance {p.goal_tolerance} m) after {self.latest_state.t:.3f} s of motion"
+            )
+        return (
+            f"goal {goal} m reached: within {p.goal_tolerance} m from motion time "
+            f"{self.goal_since:.3f} s on (time to goal), final distance {d * 1e3:.2f} mm"
+        )
+
+    def waiting_for(self) -> str:
+        """What the hold before the motion waits for ('' once a setpoint is applied)."""
+        if self._command is not None:
+            return ""
+        want = self.rt_params.wait_for_subscribers
+        matched = self._pub_state.get_subscription_count()
+        if matched < want:
+            return f"waiting for {want} subscribers on {STATE.name} ({matched} matched)"
+        if self._safe_holds_seen and self._safe_holds_seen == self._setpoints_seen:
+            return "waiting for a setpoint that is not a safe hold (the controller holds)"
+        return f"waiting for the first setpoint on {SETPOINT.name}"
+
+    def hold_reason(self, p: Params) -> str:
+        """The exit message of hold_timeout, naming why no setpoint was applied."""
+        why = self.waiting_for()
+        if self._setpoints_seen == 0:
+            return f"no controller setpoint after {p.hold_timeout} s ({why})"
+        return (
+            f"no controller setpoint applied after {p.hold_timeout} s although "
+            f"{self._setpoints_seen} arrived: still {why} (wait_for_subscribers "
+            f"{p.wait_for_subscribers}: start every listener, e.g. the recorder, or lower it)"
+        )
 
     def _wait_answer(self, timeout: float) -> bool:
         """Wait until the setpoint answering the latest state is in (lockstep)."""
@@ -504,7 +567,12 @@ class SimNode(Node):
             )
         else:
             status.level = DiagnosticStatus.OK
-            status.message = "waiting for the first setpoint" if self._command is None else "ok"
+            status.message = self.waiting_for() or "ok"
+        waiting = self.waiting_for()
+        if waiting and waiting != self._wait_note:
+            self.get_logger().info(waiting)  # what the hold waits for, on a change
+        self._wait_note = waiting
+        since = self.goal_since
         status.values = [
             KeyValue(key="drive_state", value=DRIVE_STATES[self._drive_state]),
             KeyValue(key="max_command_age_s", value=f"{win['max_age']:.6f}"),
@@ -514,11 +582,24 @@ class SimNode(Node):
             KeyValue(key="lockstep_timeouts", value=str(self._lockstep_misses)),
             KeyValue(key="watchdog_faults", value=str(self._fault.episodes)),
             KeyValue(key="steps", value=str(self.step)),
+            KeyValue(key="goal_reached", value=str(since is not None).lower()),
+            KeyValue(key="goal_distance_m", value=f"{self.goal_distance:.6f}"),
+            KeyValue(key="time_to_goal_s", value="" if since is None else f"{since:.4f}"),
+            KeyValue(key="motion_time_s", value=f"{self.latest_state.t:.4f}"),
         ]
         win.update(stale=self._stale_setpoints, misses=self._lockstep_misses, max_age=0.0, t=now)
         arr = DiagnosticArray(status=[status])
         arr.header.stamp = self.get_clock().now().to_msg()
         self._pub_diag.publish(arr)
+
+    def publish_final_status(self) -> None:
+        """The last /diagnostics status, with the outcome, acknowledged by the reliable
+        readers (the recorder) before the node goes (at most 0.5 s)."""
+        try:
+            self._publish_status()
+            self._pub_diag.wait_for_all_acked(Duration(seconds=0.5))
+        except Exception as err:  # shutting down: the log line above has the outcome
+            self.get_logger().warning(f"final status not published: {err!r}")
 
     def timing_stats(self) -> dict[str, float]:
         """Lateness of the step wake-ups behind their deadlines, last 65536 steps [s]."""
@@ -599,6 +680,8 @@ def main(args: list[str] | None = None) -> int:
                 )
             )
             code = code or node.exit_code
+            node.get_logger().info(f"outcome: {node.outcome()}")
+            node.publish_final_status()
             node.destroy_node()
         rclpy.try_shutdown()
     return code

@@ -229,6 +229,27 @@ PARAMS: tuple[ParamSpec, ...] = (
         unit="",
         read_only=True,
     ),
+    ParamSpec(
+        "goal_pose",
+        "double_array",
+        None,
+        "Goal the run is judged by (the outcome on /diagnostics and in the final log line; "
+        "set it to the force node's goal_pose) [m, rad]: the initial_pose format; unset or "
+        "[] = centre of the robot's workspace box, as the force node's default",
+        unit="",
+        read_only=True,
+    ),
+    ParamSpec(
+        "goal_tolerance",
+        "double",
+        0.01,
+        "The goal counts as reached while the platform's position is within this distance "
+        "of goal_pose's position [m]",
+        unit="",
+        low=0.0,
+        high=1.0e3,
+        low_open=True,
+    ),
 )
 _SPECS = {s.name: s for s in PARAMS}
 
@@ -257,6 +278,8 @@ class Params:
     cpu_affinity: tuple[int, ...] | None
     rt_io: str
     frame_id: str
+    goal_pose: tuple[float, ...]
+    goal_tolerance: float
 
     @classmethod
     def from_values(cls, values: Mapping[str, Any]) -> Params:
@@ -310,7 +333,7 @@ def check_params(values: Mapping[str, Any], robot: RobotModel | None) -> str | N
             return reason
     if robot is None:
         return None
-    for name, pose in (("initial_pose", True), ("initial_velocity", False)):
+    for name, pose in (("initial_pose", True), ("initial_velocity", False), ("goal_pose", False)):
         if name in values and (reason := _check_vector(values[name], robot, name, pose)):
             return reason
     if "break_cable" in values and not 0 <= values["break_cable"] < robot.m:

@@ -11,6 +11,7 @@ cdpr_sim_node:
     max_duration: 4.0                              # s of motion time
     hold_until_first_setpoint: true
     wait_for_subscribers: 2
+    goal_pose: [0.75, -0.5, 0.4, 0.0, 0.0, 0.0]    # m, rad: the outcome is judged against it
     lockstep_timeout: 0.02                         # s
     hold_timeout: 60.0                             # s
 

@@ -11,6 +11,7 @@ cdpr_sim_node:
     hold_timeout: 60.0               # s
     hold_until_first_setpoint: true
     wait_for_subscribers: 2          # force node + recorder matched before the motion starts
+    goal_pose: [0.65, 0.5]           # m: the sim judges the outcome by it (= the force node's)
     lockstep_timeout: 0.02           # s: wait for the controller's answer to each state
 
 cdpr_force_node:

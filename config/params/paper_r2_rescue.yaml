@@ -16,6 +16,7 @@ cdpr_sim_node:
     hold_timeout: 60.0               # s: give up if no controller shows up
     hold_until_first_setpoint: true
     wait_for_subscribers: 2          # force node + recorder matched before the motion starts
+    goal_pose: [0.75, 0.75]          # m: the sim judges the outcome by it (= the force node's)
     fifo_priority: 30                # real-time stepping thread: states on time (latency p99 -40 %)
     lockstep_timeout: 0.02           # s: wait for the controller's answer to each state
     cpu_affinity: [0]                # CPU 1 is the force loop's (see cdpr_force_node)
