@@ -14,8 +14,10 @@ Subscribes *raw* (serialised CDR bytes, no deserialisation) to every topic of
   (``get_publishers_info_by_topic``, as rosbag2 records them); topics without messages are
   registered at close with their topics.py QoS, so every topic is in the bag.
 - A ``cdpr_run`` metadata record holds the parameters of ``/cdpr_force_node`` and
-  ``/cdpr_sim_node`` (queried once at start through the standard ListParameters/GetParameters
-  services, bounded timeouts), the recorder options and every ``--meta key=value``.
+  ``/cdpr_sim_node`` (queried at start through the standard ListParameters/GetParameters
+  services, retried while recording until each node answers or ``--param-wait`` passes, then
+  a WARN names the node), the recorder options and every ``--meta key=value``. A stop
+  before that still writes the record, naming the nodes that had not answered.
   ``/parameter_events`` is recorded, so later parameter changes are in the bag too.
 - SIGINT, SIGTERM or ``--duration`` close a valid file (summary and ``rosbag2`` record written).
 
@@ -81,6 +83,7 @@ class RecorderOptions:
     discovery_wait: float = 1.0  # s to wait for the graph before the parameter query
     param_nodes: list[str] = field(default_factory=lambda: list(DEFAULT_PARAM_NODES))
     param_timeout: float = 2.0  # s per node and service call (discovery on a loaded host)
+    param_wait: float = 30.0  # s: retry nodes that did not answer, for this long in all
     executor: str = "events"  # "events" (cheap) or "single" (middleware timestamps)
     fifo_priority: int = 0  # >0: whole process (executor and DDS threads) SCHED_FIFO
     cpu_affinity: tuple[int, ...] = ()  # CPUs of the whole process; (): all
@@ -186,6 +189,9 @@ class Recorder(Node):
         self._sinks: dict[str, _TopicSink] = {}
         self._pending_extra: list[str] = []
         self._finished = False
+        self._params: dict[str, Any] = {}  # node -> parameters, as they answer
+        self._param_errors: dict[str, str] = {}  # node -> why its last query failed
+        self._metadata_written = False
         for spec in topic_table.TOPICS:
             self._subscribe(spec.name, spec.type_name, _request_qos(spec.qos), spec.qos)
         for arg in self.opts.topics:
@@ -267,20 +273,38 @@ class Recorder(Node):
         """Parameters of ``opts.param_nodes`` via ListParameters/GetParameters.
 
         Returns ``({node: {name: value}}, [notes on nodes that could not be queried])``.
-        Each wait is bounded by ``opts.param_timeout``; messages keep being recorded meanwhile
-        because this spins the recorder's own executor.
+        Each call is bounded by ``opts.param_timeout``; a node that did not answer is asked
+        again until ``opts.param_wait`` has passed (a node started after the recorder, a
+        loaded host) or the recording ends. Messages keep being recorded meanwhile because
+        this spins the recorder's own executor.
         """
-        params: dict[str, Any] = {}
-        notes: list[str] = []
-        for target in self.opts.param_nodes:
-            target = target if target.startswith("/") else "/" + target
-            # Ask the service even if the node name is not in the graph yet: node names
-            # arrive later than service endpoints, and the wait is bounded anyway.
-            try:
-                params[target] = self._query_node(executor, target)
-            except TimeoutError as err:
-                notes.append(f"{target}: not running ({err})")
-        return params, notes
+        targets = [t if t.startswith("/") else "/" + t for t in self.opts.param_nodes]
+        deadline = time.monotonic() + max(0.0, self.opts.param_wait)
+        while True:
+            for target in targets:
+                if target in self._params:
+                    continue
+                # Ask the service even if the node name is not in the graph yet: node names
+                # arrive later than service endpoints, and the wait is bounded anyway.
+                try:
+                    self._params[target] = self._query_node(executor, target)
+                    self._param_errors.pop(target, None)
+                    self.get_logger().info(f"parameters of {target} stored")
+                except TimeoutError as err:
+                    self._param_errors[target] = str(err)
+            missing = [t for t in targets if t not in self._params]
+            if not missing or time.monotonic() >= deadline or self.done.done():
+                break
+            executor.spin_once(timeout_sec=0.2)
+        return dict(self._params), self.missing_notes(f"within {self.opts.param_wait} s")
+
+    def missing_notes(self, when: str) -> list[str]:
+        """One note per parameter node that has not answered yet."""
+        return [
+            f"{t}: not running, no parameters {when} ({why})"
+            for t, why in self._param_errors.items()
+            if t not in self._params
+        ]
 
     def _call(self, executor: Any, client: Any, request: Any, what: str) -> Any:
         timeout = self.opts.param_timeout
@@ -314,7 +338,10 @@ class Recorder(Node):
             self.destroy_client(get_client)
 
     def write_run_metadata(self, params: dict[str, Any], notes: list[str]) -> None:
-        """Store the ``cdpr_run`` metadata record."""
+        """Store the ``cdpr_run`` metadata record (once)."""
+        if self._metadata_written:
+            return
+        self._metadata_written = True
         o = self.opts
         record = {
             "parameters": yaml.safe_dump(params, sort_keys=True, default_flow_style=False),
@@ -367,6 +394,11 @@ class Recorder(Node):
             return self.path
         self._finished = True
         try:
+            if not self._metadata_written:  # stopped while waiting for parameter nodes
+                notes = self.missing_notes("before the recorder stopped")
+                for note in notes:
+                    self.get_logger().warning(f"parameters not stored: {note}")
+                self.write_run_metadata(dict(self._params), notes)
             for name, sink in self._sinks.items():
                 if not self.writer.has_topic(name):
                     try:
@@ -417,6 +449,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--discovery-wait", type=float, default=d.discovery_wait, metavar="SEC")
     p.add_argument("--param-nodes", nargs="*", default=list(DEFAULT_PARAM_NODES), metavar="NODE")
     p.add_argument("--param-timeout", type=float, default=d.param_timeout, metavar="SEC")
+    p.add_argument(
+        "--param-wait", type=float, default=d.param_wait, metavar="SEC",
+        help="ask parameter nodes that did not answer again for this long, then warn",
+    )  # fmt: skip
     p.add_argument("--executor", choices=("single", "events"), default=d.executor)
     p.add_argument("--compression", choices=("zstd", "lz4", "none"), default=d.compression)
     p.add_argument(
@@ -452,6 +488,7 @@ def parse_args(argv: Sequence[str]) -> tuple[RecorderOptions, set[str]]:
         discovery_wait=ns.discovery_wait,
         param_nodes=list(ns.param_nodes),
         param_timeout=ns.param_timeout,
+        param_wait=ns.param_wait,
         executor=ns.executor,
         compression=ns.compression,
         fifo_priority=ns.fifo_priority,
@@ -499,11 +536,11 @@ def main(args: Sequence[str] | None = None) -> int:
         unknown = node.subscribe_pending_extra_topics()
         for name in unknown:
             node.get_logger().warning(f"{name}: no publisher, type unknown; not recorded")
+        node.get_logger().info("recording")
         params, notes = node.collect_parameters(executor)
         for note in notes:
-            node.get_logger().info(f"parameters not stored: {note}")
+            node.get_logger().warning(f"parameters not stored: {note}")
         node.write_run_metadata(params, notes)
-        node.get_logger().info("recording")
         # Bounded spins: a signal that shuts the context down must end the loop even when no
         # callback returns control to Python (EventsExecutor).
         while not node.done.done() and node.context.ok():
