@@ -6,6 +6,12 @@ rcl_interfaces services (the ones `ros2 param` uses), for machines without ros2c
     param set /cdpr_force_node p 50.0
     param describe /cdpr_force_node p
     param dump /cdpr_force_node            # YAML, --params-file format
+    param load /cdpr_force_node FILE       # set what FILE (dump's format) gives the node
+
+``load`` reads the node's section of a ROS params file (``name``, ``/name`` or ``/**``,
+with ``ros__parameters``), skips values the node already has (so a dump loads back
+although it lists read-only parameters), converts whole numbers for double parameters and
+sets the rest in one SetParameters call; each refusal is printed with its reason (exit 1).
 """
 
 from __future__ import annotations
@@ -22,7 +28,7 @@ from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
 
-__all__ = ["ParamClient", "main", "parse_value"]
+__all__ = ["ParamClient", "main", "node_section", "parse_value", "python_value"]
 
 
 def _plain(value: Any) -> Any:
@@ -32,7 +38,11 @@ def _plain(value: Any) -> Any:
 
 def parse_value(text: str) -> ParameterValue:
     """A ParameterValue from command-line text, typed as `ros2 param set` does (YAML)."""
-    value = yaml.safe_load(text)
+    return python_value(yaml.safe_load(text), text)
+
+
+def python_value(value: Any, text: str | None = None) -> ParameterValue:
+    """A ParameterValue from a YAML value (``text``: the string for anything else)."""
     pv = ParameterValue()
     if isinstance(value, bool):
         pv.type, pv.bool_value = ParameterType.PARAMETER_BOOL, value
@@ -53,8 +63,39 @@ def parse_value(text: str) -> ParameterValue:
             [str(x) for x in value],
         )
     else:
-        pv.type, pv.string_value = ParameterType.PARAMETER_STRING, text
+        pv.type, pv.string_value = (
+            ParameterType.PARAMETER_STRING,
+            str(value if text is None else text),
+        )
     return pv
+
+
+def node_section(doc: Any, target: str) -> dict[str, Any]:
+    """The ``ros__parameters`` of ``target`` in a params-file document: its own section
+    (``name`` or ``/name``) over the wildcard ``/**``. ValueError if there is none."""
+    if not isinstance(doc, dict):
+        raise ValueError("not a params file: the top level must be a mapping of node names")
+    name = target.strip("/")
+    found: dict[str, Any] = {}
+    for key in ("/**", "**", name, "/" + name):
+        section = doc.get(key)
+        if section is None:
+            continue
+        if not isinstance(section, dict) or not isinstance(section.get("ros__parameters"), dict):
+            raise ValueError(f"section {key!r} has no 'ros__parameters' mapping")
+        found.update(section["ros__parameters"])
+    if not found:
+        raise ValueError(f"no section for {target} (sections: {', '.join(map(str, doc))})")
+    return found
+
+
+def _as_declared(value: Any, declared: int) -> Any:
+    """Whole numbers of the file as floats where the node declared a double (array)."""
+    if declared == ParameterType.PARAMETER_DOUBLE and type(value) is int:
+        return float(value)
+    if declared == ParameterType.PARAMETER_DOUBLE_ARRAY and isinstance(value, list):
+        return [float(v) if type(v) is int else v for v in value]
+    return value
 
 
 class ParamClient:
@@ -99,14 +140,33 @@ class ParamClient:
         req = DescribeParameters.Request(names=names)
         return list(self._call(DescribeParameters, "describe_parameters", req).descriptors)
 
+    def load(self, values: dict[str, Any]) -> tuple[list[str], dict[str, str]]:
+        """Set ``values`` (a params file's section); returns (the names set, {name: why
+        refused}). Values equal to the node's current ones are not sent."""
+        names = sorted(values)
+        current = self.get(names)
+        types = {d.name: d.type for d in self.describe(names)}
+        wanted = {n: _as_declared(values[n], types.get(n, 0)) for n in names}
+        changed = [n for n in names if _plain(wanted[n]) != current.get(n)]
+        if not changed:
+            return [], {}
+        req = SetParameters.Request(
+            parameters=[Parameter(name=n, value=python_value(wanted[n])) for n in changed]
+        )
+        results = self._call(SetParameters, "set_parameters", req).results
+        refused = {
+            n: str(r.reason) for n, r in zip(changed, results, strict=True) if not r.successful
+        }
+        return [n for n in changed if n not in refused], refused
+
 
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(
         prog="param", description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter
     )
-    ap.add_argument("verb", choices=("list", "get", "set", "describe", "dump"))
+    ap.add_argument("verb", choices=("list", "get", "set", "describe", "dump", "load"))
     ap.add_argument("node", help="node name, e.g. /cdpr_force_node")
-    ap.add_argument("name", nargs="?", help="parameter name")
+    ap.add_argument("name", nargs="?", help="parameter name (load: the params file)")
     ap.add_argument("value", nargs="?", help="new value (YAML: 5.0, [0.7, 0.7], auto, true)")
     ap.add_argument("--timeout", type=float, default=5.0, help="service timeout [s]")
     args = ap.parse_args(rclpy.utilities.remove_ros_args(sys.argv[1:] if argv is None else argv))
@@ -114,6 +174,16 @@ def main(argv: list[str] | None = None) -> int:
         ap.error(f"'{args.verb}' needs a parameter name")
     if args.verb == "set" and args.value is None:
         ap.error("'set' needs a value")
+    load_values: dict[str, Any] = {}
+    if args.verb == "load":
+        if not args.name:
+            ap.error("'load' needs a params file")
+        try:
+            with open(args.name) as f:
+                load_values = node_section(yaml.safe_load(f), args.node)
+        except (OSError, yaml.YAMLError, ValueError) as err:
+            print(f"error: {args.name}: {err}", file=sys.stderr)
+            return 2
     rclpy.init()
     node = Node("cdpr_param_tool", start_parameter_services=False)
     client = ParamClient(node, args.node, args.timeout)
@@ -131,6 +201,15 @@ def main(argv: list[str] | None = None) -> int:
                 ),
                 end="",
             )
+        elif args.verb == "load":
+            done, refused = client.load(load_values)
+            for n in done:
+                print(f"Set parameter {n} successful")
+            for n, why in refused.items():
+                print(f"Setting parameter {n} failed: {why}")
+            if not done and not refused:
+                print("nothing to set: the node has these values")
+            return 1 if refused else 0
         elif args.verb == "describe":
             d = client.describe([args.name])[0]
             print(f"{d.name}: {d.description}")
