@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -275,3 +276,55 @@ def test_recorder_bad_output_exits_2(ros_domain: int, tmp_path: Path) -> None:
         assert rec.popen.wait(timeout=20) == 2
         assert "file exists" in rec.output()
     assert existing.read_bytes() == b"keep me"
+
+
+def test_recorder_retries_parameter_capture_until_a_late_node_answers(
+    ros_domain: int, tmp_path: Path
+) -> None:
+    """Issue #18: a node started after the recorder's first queries timed out still gets
+    its parameters into the bag; one that had not answered when the recorder was stopped is
+    named in a WARN and in the record."""
+    out = tmp_path / "late.mcap"
+    rec = start_recorder(
+        out, tmp_path, "--param-nodes", "/late_node", "/never_node", "--param-timeout", "0.5",
+        "--param-wait", "60",
+    )  # fmt: skip
+    try:
+        rec.wait_for_output("recording\n", timeout=15)
+        time.sleep(1.5)  # the first queries have timed out by now
+        with ros_context(ros_domain) as ctx:
+            node = Node("late_node", context=ctx)
+            node.declare_parameter("gain", 2.5)
+            executor = SingleThreadedExecutor(context=ctx)
+            executor.add_node(node)
+            end = time.monotonic() + 30
+            while time.monotonic() < end and "parameters of /late_node stored" not in rec.output():
+                executor.spin_once(timeout_sec=0.05)
+            executor.shutdown(timeout_sec=1)
+            node.destroy_node()
+        assert rec.interrupt() == 0, rec.output()
+    finally:
+        rec.stop()
+    assert re.search(r"WARN.*parameters not stored: /never_node: not running", rec.output())
+    with BagReader(out) as bag:
+        run = bag.metadata["cdpr_run"]
+        params = yaml.safe_load(run["parameters"])
+        assert set(params) == {"/late_node"} and params["/late_node"]["gain"] == 2.5
+        assert run["parameter_nodes_missing"].startswith("/never_node: not running")
+        assert "before the recorder stopped" in run["parameter_nodes_missing"]
+
+
+def test_recorder_warns_naming_a_node_that_never_answers(ros_domain: int, tmp_path: Path) -> None:
+    out = tmp_path / "never.mcap"
+    rec = start_recorder(
+        out, tmp_path, "--param-nodes", "/never_node", "--param-timeout", "0.3", "--param-wait", "1"
+    )
+    try:
+        rec.wait_for_output("parameters not stored", timeout=30)
+        assert rec.interrupt() == 0, rec.output()
+    finally:
+        rec.stop()
+    text = rec.output()
+    assert re.search(r"WARN.*parameters not stored: /never_node: not running.* within 1.0 s", text)
+    with BagReader(out) as bag:
+        assert "/never_node: not running" in bag.metadata["cdpr_run"]["parameter_nodes_missing"]

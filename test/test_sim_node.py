@@ -394,3 +394,98 @@ def test_bad_startup_override_fails_fast_with_a_message(domain: int, tmp_path: P
         assert "initial_pose has 3 entries" in sim.output()
     finally:
         sim.close()
+
+
+def test_break_request_from_a_default_qos_publisher_published_once(start_sim, probe) -> None:
+    """Issue #18: `ros2 topic pub --once /cdpr/request_break std_msgs/msg/UInt16` (rclpy's
+    default QoS: reliable, volatile) must reach the sim; a late joiner of /cdpr/cable_break
+    still sees the break (transient local)."""
+    sim = start_sim(max_duration=20.0, hold_until_first_setpoint=False)
+    req = probe.node.create_publisher(UInt16, REQUEST_BREAK.name, 10)  # as `ros2 topic pub`
+    assert probe.spin_until(lambda: req.get_subscription_count() > 0, 10.0), sim.output()
+    assert probe.spin_until(lambda: len(probe.states) > 0, 10.0), sim.output()
+    req.publish(UInt16(data=2))  # exactly once
+    assert probe.spin_until(lambda: not probe.states[-1][1].cable_intact[2], 5.0), sim.output()
+    late: list[CableBreak] = []
+    probe.subscribe_breaks(late)  # joins after the break
+    assert probe.spin_until(lambda: len(late) == 1, 5.0), sim.output()
+    assert late[0].cable_index == 2 and late[0].reason == "requested"
+    assert "incompatible" not in sim.output().lower()
+
+
+def test_hold_names_the_missing_subscribers_and_exit_names_the_reason(start_sim, probe) -> None:
+    """Issue #18: setpoints arrive, but wait_for_subscribers expects more listeners than
+    run (the README's commands without the recorder): the hold says so, and so does exit 3."""
+    sim = start_sim(wait_for_subscribers=3, hold_timeout=8.0, max_command_age=5.0)
+    pub = probe.node.create_publisher(WinchSetpoint, SETPOINT.name, SETPOINT.qos)
+    assert probe.spin_until(lambda: len(probe.states) > 0, 10.0), sim.output()
+    assert probe.spin_until(lambda: pub.get_subscription_count() > 0, 5.0)
+    sent = 0
+    while sim.proc.poll() is None and sent < 2000:
+        probe.spin_for(0.005)
+        stamp = probe.states[-1][1].header.stamp
+        pub.publish(WinchSetpoint(state_stamp=stamp, forces=[10.0] * 5, cable_active=[True] * 5))
+        sent += 1
+    assert sim.wait(timeout=15.0) == 3, sim.output()
+    out = sim.output()
+    waiting = "waiting for 3 subscribers on /cdpr/platform_state (1 matched)"
+    assert re.search(rf"INFO.*{re.escape(waiting)}", out), out  # while holding
+    assert re.search(
+        rf"ERROR.*no controller setpoint applied after 8.0 s.*{re.escape(waiting)}", out
+    )
+    x0 = probe.states[0][1].pose.position
+    assert all(m.pose.position == x0 for _, m in probe.states)  # never released
+    assert "outcome: no motion (held, no setpoint applied)" in out
+
+
+def _diag_values(msgs: list[Any]) -> list[dict[str, str]]:
+    return [
+        {kv.key: kv.value for kv in s.values}
+        for a in msgs
+        for s in a.status
+        if s.name == "cdpr_sim_node: drives"
+    ]
+
+
+@pytest.mark.parametrize("tolerance, reached", [(5.0, True), (0.001, False)])
+def test_outcome_in_the_final_log_line_and_on_diagnostics(
+    start_sim, probe, tolerance, reached
+) -> None:
+    """Released by one setpoint of 5 N per cable (kept: hold_last), the platform moves for
+    0.4 s from [0.35, 0.8] m: it stays within 5 m of the goal [0.75, 0.75] m (inside the
+    1 m frame), not within 1 mm; the distance of its last state to the goal decides."""
+    goal = "[0.75, 0.75]"
+    from diagnostic_msgs.msg import DiagnosticArray
+
+    from cdpr_ros_common.topics import DIAGNOSTICS
+
+    diags: list[DiagnosticArray] = []
+    probe.node.create_subscription(DiagnosticArray, DIAGNOSTICS.name, diags.append, DIAGNOSTICS.qos)
+    sim = start_sim(
+        max_duration=0.4, wait_for_subscribers=1, initial_pose="[0.35, 0.8]", goal_pose=goal,
+        goal_tolerance=tolerance, fault_reaction="hold_last", max_command_age=5.0,
+    )  # fmt: skip
+    pub = probe.node.create_publisher(WinchSetpoint, SETPOINT.name, SETPOINT.qos)
+    assert probe.spin_until(lambda: len(probe.states) > 0, 10.0), sim.output()
+    assert probe.spin_until(lambda: pub.get_subscription_count() > 0, 5.0)
+    stamp = probe.states[-1][1].header.stamp
+    pub.publish(WinchSetpoint(state_stamp=stamp, forces=[5.0] * 5, cable_active=[True] * 5))
+    while sim.proc.poll() is None:
+        probe.spin_for(0.05)
+    probe.spin_for(0.5)
+    assert sim.wait(timeout=15.0) == 0, sim.output()
+    last = probe.states[-1][1]
+    g = [float(v) for v in goal.strip("[]").split(",")]
+    d = math.hypot(last.pose.position.x - g[0], last.pose.position.y - g[1])
+    assert (d <= tolerance) == reached, d
+    final = _diag_values(diags)[-1]  # published on exit, after the last step
+    assert final["goal_reached"] == str(reached).lower()
+    assert float(final["goal_distance_m"]) == pytest.approx(d, abs=1e-4)
+    lines = [ln for ln in sim.output().splitlines() if "outcome:" in ln]
+    assert len(lines) == 1, sim.output()
+    if reached:
+        assert float(final["time_to_goal_s"]) == 0.0  # within 5 m from the start
+        assert f"final distance {d * 1e3:.2f} mm" in lines[0] and "reached" in lines[0]
+    else:
+        assert final["time_to_goal_s"] == ""
+        assert f"NOT reached: final distance {d:.4f} m" in lines[0]
