@@ -192,6 +192,7 @@ class Recorder(Node):
         self._params: dict[str, Any] = {}  # node -> parameters, as they answer
         self._param_errors: dict[str, str] = {}  # node -> why its last query failed
         self._metadata_written = False
+        self._param_clients: dict[str, tuple[Any, Any]] = {}  # node -> (list, get) clients
         for spec in topic_table.TOPICS:
             self._subscribe(spec.name, spec.type_name, _request_qos(spec.qos), spec.qos)
         for arg in self.opts.topics:
@@ -269,73 +270,90 @@ class Recorder(Node):
         self.writer.add_topic(name, sink.type_name, offers or [sink.fallback_qos])
 
     # -- run metadata ---------------------------------------------------------------------
-    def collect_parameters(self, executor: Any) -> tuple[dict[str, Any], list[str]]:
-        """Parameters of ``opts.param_nodes`` via ListParameters/GetParameters.
-
-        Returns ``({node: {name: value}}, [notes on nodes that could not be queried])``.
-        Each call is bounded by ``opts.param_timeout``; a node that did not answer is asked
-        again until ``opts.param_wait`` has passed (a node started after the recorder, a
-        loaded host) or the recording ends. Messages keep being recorded meanwhile because
-        this spins the recorder's own executor.
-        """
+    def start_parameter_capture(self) -> None:
+        """Ask ``opts.param_nodes`` for their parameters (ListParameters, GetParameters) from
+        a 0.5 s timer, without blocking the executor: a node that did not answer (not
+        started yet, a loaded host) is asked again until ``opts.param_wait`` has passed.
+        Then the ``cdpr_run`` record is written, with a WARN per node without parameters.
+        (Until #18 one blocking query at start; a blocking retry loop would starve the
+        recording: the EventsExecutor's spin_once takes one event per call.)"""
         targets = [t if t.startswith("/") else "/" + t for t in self.opts.param_nodes]
-        deadline = time.monotonic() + max(0.0, self.opts.param_wait)
-        while True:
-            for target in targets:
-                if target in self._params:
-                    continue
-                # Ask the service even if the node name is not in the graph yet: node names
-                # arrive later than service endpoints, and the wait is bounded anyway.
-                try:
-                    self._params[target] = self._query_node(executor, target)
-                    self._param_errors.pop(target, None)
-                    self.get_logger().info(f"parameters of {target} stored")
-                except TimeoutError as err:
-                    self._param_errors[target] = str(err)
-            missing = [t for t in targets if t not in self._params]
-            if not missing or time.monotonic() >= deadline or self.done.done():
-                break
-            executor.spin_once(timeout_sec=0.2)
-        return dict(self._params), self.missing_notes(f"within {self.opts.param_wait} s")
+        self._param_deadline = time.monotonic() + max(0.0, self.opts.param_wait)
+        # Ask the service even if the node name is not in the graph yet: node names arrive
+        # later than service endpoints.
+        self._param_clients = {
+            t: (
+                self.create_client(ListParameters, f"{t}/list_parameters"),
+                self.create_client(GetParameters, f"{t}/get_parameters"),
+            )
+            for t in targets
+        }
+        self._param_sent: dict[str, float] = {}  # node -> when the last request went out
+        self._param_timer = self.create_timer(0.5, self._param_tick)
+        self._param_tick()
+
+    def _param_tick(self) -> None:
+        if self._metadata_written:
+            return
+        now = time.monotonic()
+        timeout = self.opts.param_timeout
+        for target, (list_client, _) in self._param_clients.items():
+            if target in self._params:
+                continue
+            sent = self._param_sent.get(target)
+            if sent is not None and now - sent < timeout:
+                continue  # an answer may still come: a busy recorder takes it late
+            if sent is not None:
+                self._param_errors[target] = f"no answer within {timeout} s, asked again"
+            if not list_client.service_is_ready():
+                self._param_errors.setdefault(target, "list_parameters service not available")
+                continue
+            # Earlier requests stay pending: whichever answer comes first is taken.
+            future = list_client.call_async(ListParameters.Request(depth=0))
+            future.add_done_callback(lambda f, t=target: self._on_param_names(t, f))
+            self._param_sent[target] = now
+        if len(self._params) == len(self._param_clients) or now >= self._param_deadline:
+            self._finish_parameter_capture(f"within {self.opts.param_wait} s")
+
+    def _on_param_names(self, target: str, future: Any) -> None:
+        if future.cancelled() or target in self._params or self._metadata_written:
+            return
+        names = list(future.result().result.names)
+        get_client = self._param_clients[target][1]
+        second = get_client.call_async(GetParameters.Request(names=names))
+        second.add_done_callback(lambda f: self._on_param_values(target, names, f))
+
+    def _on_param_values(self, target: str, names: list[str], future: Any) -> None:
+        if future.cancelled() or target in self._params or self._metadata_written:
+            return
+        values: list[ParameterValue] = future.result().values
+        self._params[target] = {
+            n: _plain(parameter_value_to_python(v)) for n, v in zip(names, values, strict=False)
+        }
+        self._param_errors.pop(target, None)
+        self.get_logger().info(f"parameters of {target} stored")
+        if len(self._params) == len(self._param_clients):
+            self._finish_parameter_capture("")
+
+    def _finish_parameter_capture(self, when: str) -> None:
+        """Write the record with what came; WARN for each node without parameters."""
+        if self._metadata_written:
+            return
+        notes = self.missing_notes(when)
+        self.write_run_metadata(dict(self._params), notes)
+        for note in notes:
+            self.get_logger().warning(f"parameters not stored: {note}")
+        timer = getattr(self, "_param_timer", None)
+        if timer is not None:
+            timer.cancel()
 
     def missing_notes(self, when: str) -> list[str]:
         """One note per parameter node that has not answered yet."""
         return [
-            f"{t}: not running, no parameters {when} ({why})"
-            for t, why in self._param_errors.items()
+            f"{t}: not running, no parameters {when} ({self._param_errors.get(t, 'no answer yet')})"
+            for t in self._param_clients
             if t not in self._params
         ]
-
-    def _call(self, executor: Any, client: Any, request: Any, what: str) -> Any:
-        timeout = self.opts.param_timeout
-        deadline = time.monotonic() + timeout
-        while not client.service_is_ready():
-            if time.monotonic() > deadline:
-                raise TimeoutError(f"{what} service not available within {timeout} s")
-            executor.spin_once(timeout_sec=0.01)
-        future = client.call_async(request)
-        executor.spin_until_future_complete(future, timeout_sec=timeout)
-        if not future.done():
-            client.remove_pending_request(future)
-            raise TimeoutError(f"{what} did not answer within {timeout} s")
-        return future.result()
-
-    def _query_node(self, executor: Any, target: str) -> dict[str, Any]:
-        list_client = self.create_client(ListParameters, f"{target}/list_parameters")
-        get_client = self.create_client(GetParameters, f"{target}/get_parameters")
-        try:
-            names = self._call(
-                executor, list_client, ListParameters.Request(depth=0), "list_parameters"
-            ).result.names
-            values: list[ParameterValue] = self._call(
-                executor, get_client, GetParameters.Request(names=list(names)), "get_parameters"
-            ).values
-            return {
-                n: _plain(parameter_value_to_python(v)) for n, v in zip(names, values, strict=False)
-            }
-        finally:
-            self.destroy_client(list_client)
-            self.destroy_client(get_client)
 
     def write_run_metadata(self, params: dict[str, Any], notes: list[str]) -> None:
         """Store the ``cdpr_run`` metadata record (once)."""
@@ -360,7 +378,14 @@ class Recorder(Node):
             "topics": "\n".join(sorted(self._sinks)),
         }
         record.update(o.meta)
-        self.writer.add_metadata("cdpr_run", record)
+        # A SIGINT in the middle would leave half a record in the chunk: hold it back.
+        # (The capture's timer runs in the main thread, where the handler runs.)
+        stop_signals = {signal.SIGINT, signal.SIGTERM}
+        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, stop_signals)
+        try:
+            self.writer.add_metadata("cdpr_run", record)
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
 
     # -- stopping -------------------------------------------------------------------------
     def _on_duration(self) -> None:
@@ -394,11 +419,8 @@ class Recorder(Node):
             return self.path
         self._finished = True
         try:
-            if not self._metadata_written:  # stopped while waiting for parameter nodes
-                notes = self.missing_notes("before the recorder stopped")
-                for note in notes:
-                    self.get_logger().warning(f"parameters not stored: {note}")
-                self.write_run_metadata(dict(self._params), notes)
+            # stopped while waiting for parameter nodes: the record names them
+            self._finish_parameter_capture("before the recorder stopped")
             for name, sink in self._sinks.items():
                 if not self.writer.has_topic(name):
                     try:
@@ -537,10 +559,7 @@ def main(args: Sequence[str] | None = None) -> int:
         for name in unknown:
             node.get_logger().warning(f"{name}: no publisher, type unknown; not recorded")
         node.get_logger().info("recording")
-        params, notes = node.collect_parameters(executor)
-        for note in notes:
-            node.get_logger().warning(f"parameters not stored: {note}")
-        node.write_run_metadata(params, notes)
+        node.start_parameter_capture()
         # Bounded spins: a signal that shuts the context down must end the loop even when no
         # callback returns control to Python (EventsExecutor).
         while not node.done.done() and node.context.ok():
