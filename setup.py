@@ -54,6 +54,7 @@ setup(
         "cdpr_ros_common",
         "cdpr_force_node",
         "cdpr_sim_node",
+        "cdpr_viz_node",
         "cdpr_tools",
         "cdpr_tools.scenario",
     ],
@@ -64,6 +65,7 @@ setup(
         ("share/" + package_name + "/config/params", glob("config/params/*.yaml")),
         ("share/" + package_name + "/config/scenarios", glob("config/scenarios/*.yaml")),
         ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
+        ("share/" + package_name + "/config/foxglove", glob("config/foxglove/*.json")),
     ],
     # The compiled twin of the 2 kHz distribution path, loaded with ctypes (no Python API):
     # cdpr_core/compiled.py. Built in place by scripts/setup.sh, installed by colcon.
@@ -85,6 +87,7 @@ setup(
     entry_points={
         "console_scripts": [
             "sim_node = cdpr_sim_node.node:main",
+            "viz_node = cdpr_viz_node.node:main",
             "force_node = cdpr_force_node.node:main",
             "recorder = cdpr_tools.recorder:main",
             "replay = cdpr_tools.replay:main",
@@ -92,6 +95,7 @@ setup(
             "param = cdpr_tools.param_tool:main",
             "scenario = cdpr_tools.scenario:main",
             "baginfo = cdpr_tools.baginfo:main",
+            "marker_plot = cdpr_tools.marker_plot:main",
         ],
     },
 )

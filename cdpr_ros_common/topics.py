@@ -21,7 +21,9 @@ __all__ = [
     "EVENT_QOS",
     "FAST_STREAM_QOS",
     "LATCHED_QOS",
+    "MARKERS",
     "PARAMETER_EVENTS",
+    "PLATFORM_POSE",
     "REALTIME_QOS",
     "REQUEST_BREAK",
     "SETPOINT",
@@ -100,6 +102,10 @@ PARAMETER_EVENTS = TopicSpec(
     ),
 )
 
+# The display stream (cdpr_viz_node, ~30 Hz): RViz, Foxglove, the recorder.
+MARKERS = TopicSpec("/cdpr/markers", "visualization_msgs/msg/MarkerArray", _reliable(10))
+PLATFORM_POSE = TopicSpec("/cdpr/platform_pose", "geometry_msgs/msg/PoseStamped", _reliable(10))
+
 TOPICS: tuple[TopicSpec, ...] = (
     STATE,
     CABLE_BREAK,
@@ -108,4 +114,6 @@ TOPICS: tuple[TopicSpec, ...] = (
     EFFORT_COMMANDS,
     DIAGNOSTICS,
     PARAMETER_EVENTS,
+    MARKERS,
+    PLATFORM_POSE,
 )

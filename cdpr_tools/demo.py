@@ -49,6 +49,7 @@ def run_demo(
         domain_id,
         log_dir,
     )
+    viz = NodeProcess("viz_node", ros_args, domain_id, log_dir)  # markers, into the bag
     time.sleep(3.5)  # the recorder's discovery wait and parameter query
     sim = NodeProcess("sim_node", ros_args, domain_id, log_dir)
     try:
@@ -56,7 +57,7 @@ def run_demo(
             raise RuntimeError(f"sim_node did not finish in {timeout_s} s; see {sim.log_path}")
         time.sleep(0.3)  # last setpoints reach the recorder
     finally:
-        for p in (sim, force, recorder):
+        for p in (sim, force, viz, recorder):
             code = p.stop()
             if code not in (0, -2, 130):
                 print(f"warning: {p.name} exited with {code}; log: {p.log_path}", file=sys.stderr)

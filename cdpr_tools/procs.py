@@ -22,6 +22,7 @@ __all__ = ["ROOT", "NodeProcess", "executable", "free_domain_id", "ros_env"]
 ROOT = Path(__file__).resolve().parent.parent
 _EXECUTABLES = {
     "sim_node": "cdpr_sim_node.node",
+    "viz_node": "cdpr_viz_node.node",
     "force_node": "cdpr_force_node.node",
     "recorder": "cdpr_tools.recorder",
     "replay": "cdpr_tools.replay",

@@ -2,7 +2,7 @@
 
     ros2 launch cdpr_control cdpr_rescue.launch.py [params_file:=...] [record:=true]
 
-Starts cdpr_sim_node, cdpr_force_node and the MCAP recorder with one params YAML (the
+Starts cdpr_sim_node, cdpr_force_node, cdpr_viz_node (markers for RViz/Foxglove) and the MCAP recorder with one params YAML (the
 paper's r = 2 rescue by default). On this pip-only machine `python -m cdpr_tools.demo`
 does the same without launch.
 """
@@ -39,6 +39,13 @@ def generate_launch_description() -> LaunchDescription:
                 package="cdpr_control",
                 executable="force_node",
                 name="cdpr_force_node",
+                parameters=[params],
+                output="screen",
+            ),
+            Node(
+                package="cdpr_control",
+                executable="viz_node",
+                name="cdpr_viz_node",
                 parameters=[params],
                 output="screen",
             ),

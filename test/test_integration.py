@@ -276,3 +276,43 @@ def test_stale_state_holds_minimum_tensions_and_reports_it(ros_domain, tmp_path)
             assert force.running()
     finally:
         force.stop()
+
+
+def test_markers_decode_with_mcap_ros2_and_colour_cables_by_the_forces(rescue_run):
+    """Issue #18: the viz node's markers, read from the demo's bag by a third-party reader
+    (mcap_ros2), colour each cable as the forces of the setpoint they are stamped with
+    imply (green at f_min = 5 N to red at f_max = 150 N, linear), the broken one grey."""
+    from mcap_ros2.reader import read_ros2_messages
+
+    bag, _, _ = rescue_run
+    setpoints, arrays, poses = {}, [], []
+    names = [topics.SETPOINT.name, topics.MARKERS.name, topics.PLATFORM_POSE.name]
+    for m in read_ros2_messages(str(bag), topics=names):
+        if m.channel.topic == topics.SETPOINT.name:
+            h = m.ros_msg.header.stamp
+            setpoints[(h.sec, h.nanosec)] = (list(m.ros_msg.forces), list(m.ros_msg.cable_active))
+        elif m.channel.topic == topics.MARKERS.name:
+            arrays.append(m.ros_msg)
+        else:
+            poses.append(m.ros_msg)
+    assert len(arrays) > 30 and len(poses) > 30  # ~30 Hz
+    assert {p.header.frame_id for p in poses} == {"base"}
+    checked = broken = 0
+    for arr in arrays:
+        assert {"frame", "pulleys", "cables", "platform", "goal"} <= {mk.ns for mk in arr.markers}
+        for mk in arr.markers:
+            key = (mk.header.stamp.sec, mk.header.stamp.nanosec)
+            if mk.ns != "cables" or key not in setpoints:
+                continue
+            forces, active = setpoints[key]
+            rgb = (mk.color.r, mk.color.g, mk.color.b)
+            if not active[mk.id]:
+                assert mk.id == 1 and rgb == pytest.approx((0.5, 0.5, 0.5)) and mk.color.a < 0.5
+                assert len(mk.points) > 2  # dashed
+                broken += 1
+                continue
+            t = min(max((forces[mk.id] - 5.0) / 145.0, 0.0), 1.0)
+            assert rgb == pytest.approx((t, 1.0 - t, 0.0), abs=1e-6), (mk.id, forces)
+            checked += 1
+    # Not every array: under load the recorder may miss the setpoint an array shows.
+    assert checked >= 20 and broken >= 5, (checked, broken)

@@ -24,9 +24,10 @@ LAYERS = {
     "cdpr_ros_common": 1,
     "cdpr_force_node": 2,
     "cdpr_sim_node": 2,
+    "cdpr_viz_node": 2,
     "cdpr_tools": 3,
 }
-NODES = ("cdpr_force_node", "cdpr_sim_node")
+NODES = ("cdpr_force_node", "cdpr_sim_node", "cdpr_viz_node")
 
 # What the ROS-free core must not import: rclpy and the rest of the client library stack, and
 # every ROS interface (message/service/action) package. ament_index_python (a file lookup in

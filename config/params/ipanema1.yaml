@@ -30,3 +30,10 @@ cdpr_force_node:
     Dp: 500.0                                      # N s/m
     zeta_rot: 20.0                                 # N m/rad
     Dp_rot: 4.0                                    # N m s/rad
+
+cdpr_viz_node:                       # markers for RViz / Foxglove (config/foxglove/cdpr.json)
+  ros__parameters:
+    robot_file: ipanema1
+    goal_pose: [0.75, -0.5, 0.4, 0.0, 0.0, 0.0]
+    f_min: 10.0
+    f_max: 720.0

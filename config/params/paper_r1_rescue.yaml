@@ -28,3 +28,10 @@ cdpr_force_node:
     zeta: 400.0                      # N/m
     rho0: 0.2                        # m
     Dp: 110.0                        # N s/m
+
+cdpr_viz_node:                       # markers for RViz / Foxglove (config/foxglove/cdpr.json)
+  ros__parameters:
+    robot_file: paper_r1_frame
+    goal_pose: [0.65, 0.5]
+    f_min: 5.0
+    f_max: 150.0

@@ -43,6 +43,14 @@ cdpr_force_node:
     Dp: 110.0                        # N s/m
     stale_timeout: 0.05              # s
 
+cdpr_viz_node:                       # markers for RViz / Foxglove (config/foxglove/cdpr.json)
+  ros__parameters:
+    robot_file: paper_r2_frame
+    goal_pose: [0.75, 0.75]          # m
+    f_min: 5.0                       # N: cables drawn green ...
+    f_max: 150.0                     # N: ... to red
+    cpu_affinity: [0]
+
 cdpr_recorder:
   ros__parameters:
     cpu_affinity: [0]

@@ -1,0 +1,1 @@
+"""ROS 2 node ``cdpr_viz_node``: the robot as visualization_msgs/MarkerArray (RViz, Foxglove)."""
