@@ -1,7 +1,7 @@
 # The README's two commands: `make demo` and `make test`. Both set up a fresh machine first.
 SHELL := /bin/bash
 ENV := source scripts/env.sh
-PY_SRC := cdpr_core cdpr_ros_common cdpr_force_node cdpr_sim_node cdpr_tools bench test launch
+PY_SRC := cdpr_core cdpr_ros_common cdpr_force_node cdpr_sim_node cdpr_viz_node cdpr_tools bench test launch
 
 .PHONY: setup demo test lint format bench bench-kernel bench-loop bench-wakeup bench-late bench-trace results clean
 

@@ -51,7 +51,11 @@ def run_demo(
     )
     viz = NodeProcess("viz_node", ros_args, domain_id, log_dir)  # markers, into the bag
     time.sleep(3.5)  # the recorder's discovery wait and parameter query
-    sim = NodeProcess("sim_node", ros_args, domain_id, log_dir)
+    # The sim's listeners: the YAML counts force node + recorder; the viz node subscribes too
+    # and must not stand in for the recorder.
+    listeners = int(params["cdpr_sim_node"]["ros__parameters"].get("wait_for_subscribers", 0))
+    sim_args = [*ros_args, "-p", f"wait_for_subscribers:={listeners + 1 if listeners else 0}"]
+    sim = NodeProcess("sim_node", sim_args, domain_id, log_dir)
     try:
         if sim.wait(timeout_s) is None:
             raise RuntimeError(f"sim_node did not finish in {timeout_s} s; see {sim.log_path}")

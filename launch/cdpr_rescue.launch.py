@@ -2,9 +2,9 @@
 
     ros2 launch cdpr_control cdpr_rescue.launch.py [params_file:=...] [record:=true]
 
-Starts cdpr_sim_node, cdpr_force_node, cdpr_viz_node (markers for RViz/Foxglove) and the MCAP recorder with one params YAML (the
-paper's r = 2 rescue by default). On this pip-only machine `python -m cdpr_tools.demo`
-does the same without launch.
+Starts cdpr_sim_node, cdpr_force_node, cdpr_viz_node (markers for RViz/Foxglove) and the
+MCAP recorder with one params YAML (the paper's r = 2 rescue by default). On this pip-only
+machine `python -m cdpr_tools.demo` does the same without launch.
 """
 
 from pathlib import Path
@@ -13,13 +13,21 @@ from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
 from launch.actions import DeclareLaunchArgument
 from launch.conditions import IfCondition
-from launch.substitutions import LaunchConfiguration
+from launch.substitutions import LaunchConfiguration, PythonExpression
 from launch_ros.actions import Node
+from launch_ros.parameter_descriptions import ParameterValue
 
 
 def generate_launch_description() -> LaunchDescription:
     share = Path(get_package_share_directory("cdpr_control"))
     params = LaunchConfiguration("params_file")
+    # The sim holds until its listeners are matched: the force node, the viz node and, when
+    # recording, the recorder (the YAML's wait_for_subscribers counts force node + recorder,
+    # what the README's ros2 run lines start; the viz node must not stand in for the recorder).
+    listeners = ParameterValue(
+        PythonExpression(["3 if '", LaunchConfiguration("record"), "'.lower() == 'true' else 2"]),
+        value_type=int,
+    )
     return LaunchDescription(
         [
             DeclareLaunchArgument(
@@ -32,7 +40,7 @@ def generate_launch_description() -> LaunchDescription:
                 package="cdpr_control",
                 executable="sim_node",
                 name="cdpr_sim_node",
-                parameters=[params],
+                parameters=[params, {"wait_for_subscribers": listeners}],
                 output="screen",
             ),
             Node(
