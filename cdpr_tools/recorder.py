@@ -270,13 +270,14 @@ class Recorder(Node):
         self.writer.add_topic(name, sink.type_name, offers or [sink.fallback_qos])
 
     # -- run metadata ---------------------------------------------------------------------
-    def start_parameter_capture(self) -> None:
-        """Ask ``opts.param_nodes`` for their parameters (ListParameters, GetParameters) from
-        a 0.5 s timer, without blocking the executor: a node that did not answer (not
-        started yet, a loaded host) is asked again until ``opts.param_wait`` has passed.
-        Then the ``cdpr_run`` record is written, with a WARN per node without parameters.
-        (Until #18 one blocking query at start; a blocking retry loop would starve the
-        recording: the EventsExecutor's spin_once takes one event per call.)"""
+    def start_parameter_capture(self, executor: Any) -> None:
+        """Ask ``opts.param_nodes`` for their parameters (ListParameters, GetParameters):
+        once at start, waiting up to ``opts.param_timeout`` per call (the starting values,
+        as until #18), then, for the nodes that did not answer (not started yet, a loaded
+        host), from a 0.5 s timer without blocking the executor until ``opts.param_wait``
+        has passed. Then the ``cdpr_run`` record is written, with a WARN per node without
+        parameters. (A blocking retry loop could delay the recording: the EventsExecutor's
+        spin_once takes one event per call.)"""
         targets = [t if t.startswith("/") else "/" + t for t in self.opts.param_nodes]
         self._param_deadline = time.monotonic() + max(0.0, self.opts.param_wait)
         # Ask the service even if the node name is not in the graph yet: node names arrive
@@ -289,8 +290,38 @@ class Recorder(Node):
             for t in targets
         }
         self._param_sent: dict[str, float] = {}  # node -> when the last request went out
+        for target in targets:
+            self._first_query(executor, target)
         self._param_timer = self.create_timer(0.5, self._param_tick)
         self._param_tick()
+
+    def _first_query(self, executor: Any, target: str) -> None:
+        """The blocking query at start, bounded by ``opts.param_timeout`` per call."""
+        timeout = self.opts.param_timeout
+        list_client, get_client = self._param_clients[target]
+        deadline = time.monotonic() + timeout
+        while not list_client.service_is_ready():
+            if time.monotonic() > deadline:
+                self._param_errors[target] = f"list_parameters not available within {timeout} s"
+                return
+            executor.spin_once(timeout_sec=0.01)
+        names: list[str] = []
+        for client, request in (
+            (list_client, ListParameters.Request(depth=0)),
+            (get_client, None),
+        ):
+            future = client.call_async(request or GetParameters.Request(names=names))
+            executor.spin_until_future_complete(future, timeout_sec=timeout)
+            if not future.done():
+                client.remove_pending_request(future)
+                self._param_errors[target] = f"no answer within {timeout} s"
+                return
+            if request is not None:
+                names = list(future.result().result.names)
+        values: list[ParameterValue] = future.result().values
+        self._params[target] = {
+            n: _plain(parameter_value_to_python(v)) for n, v in zip(names, values, strict=False)
+        }
 
     def _param_tick(self) -> None:
         if self._metadata_written:
@@ -558,8 +589,8 @@ def main(args: Sequence[str] | None = None) -> int:
         unknown = node.subscribe_pending_extra_topics()
         for name in unknown:
             node.get_logger().warning(f"{name}: no publisher, type unknown; not recorded")
+        node.start_parameter_capture(executor)
         node.get_logger().info("recording")
-        node.start_parameter_capture()
         # Bounded spins: a signal that shuts the context down must end the loop even when no
         # callback returns control to Python (EventsExecutor).
         while not node.done.done() and node.context.ok():
