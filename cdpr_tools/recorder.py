@@ -18,8 +18,10 @@ Subscribes *raw* (serialised CDR bytes, no deserialisation) to every topic of
   (:mod:`cdpr_tools.loss`); the final log line and a ``cdpr_loss`` metadata record say per
   topic how many came and how many are missing between them.
 - A ``cdpr_run`` metadata record holds the parameters of ``/cdpr_force_node`` and
-  ``/cdpr_sim_node`` (queried once at start through the standard ListParameters/GetParameters
-  services, bounded timeouts), the recorder options and every ``--meta key=value``.
+  ``/cdpr_sim_node`` (queried at start through the standard ListParameters/GetParameters
+  services, retried while recording until each node answers or ``--param-wait`` passes, then
+  a WARN names the node), the recorder options and every ``--meta key=value``. A stop
+  before that still writes the record, naming the nodes that had not answered.
   ``/parameter_events`` is recorded, so later parameter changes are in the bag too.
 - SIGINT, SIGTERM or ``--duration`` close a valid file (summary and ``rosbag2`` record written).
 - Crash-bounded: the header and a first ``cdpr_run`` record are on disk at the start, each
@@ -97,6 +99,7 @@ class RecorderOptions:
     discovery_wait: float = 1.0  # s to wait for the graph before the parameter query
     param_nodes: list[str] = field(default_factory=lambda: list(DEFAULT_PARAM_NODES))
     param_timeout: float = 2.0  # s per node and service call (discovery on a loaded host)
+    param_wait: float = 30.0  # s: retry nodes that did not answer, for this long in all
     executor: str = "events"  # "events" (cheap) or "single" (middleware timestamps)
     fifo_priority: int = 0  # >0: whole process (executor and DDS threads) SCHED_FIFO
     cpu_affinity: tuple[int, ...] = ()  # CPUs of the whole process; (): all
@@ -223,6 +226,10 @@ class Recorder(Node):
         self._sinks: dict[str, _TopicSink] = {}
         self._pending_extra: list[str] = []
         self._finished = False
+        self._params: dict[str, Any] = {}  # node -> parameters, as they answer
+        self._param_errors: dict[str, str] = {}  # node -> why its last query failed
+        self._metadata_written = False
+        self._param_clients: dict[str, tuple[Any, Any]] = {}  # node -> (list, get) clients
         for spec in topic_table.TOPICS:
             self._subscribe(spec.name, spec.type_name, _request_qos(spec.qos), spec.qos)
         for arg in self.opts.topics:
@@ -307,58 +314,127 @@ class Recorder(Node):
         self.writer.add_topic(name, sink.type_name, offers or [sink.fallback_qos])
 
     # -- run metadata ---------------------------------------------------------------------
-    def collect_parameters(self, executor: Any) -> tuple[dict[str, Any], list[str]]:
-        """Parameters of ``opts.param_nodes`` via ListParameters/GetParameters.
+    def start_parameter_capture(self, executor: Any) -> None:
+        """Ask ``opts.param_nodes`` for their parameters (ListParameters, GetParameters):
+        once at start, waiting up to ``opts.param_timeout`` per call (the starting values,
+        as until #18), then, for the nodes that did not answer (not started yet, a loaded
+        host), from a 0.5 s timer without blocking the executor until ``opts.param_wait``
+        has passed. Then the ``cdpr_run`` record is written, with a WARN per node without
+        parameters. (A blocking retry loop could delay the recording: the EventsExecutor's
+        spin_once takes one event per call.)"""
+        targets = [t if t.startswith("/") else "/" + t for t in self.opts.param_nodes]
+        self._param_deadline = time.monotonic() + max(0.0, self.opts.param_wait)
+        # Ask the service even if the node name is not in the graph yet: node names arrive
+        # later than service endpoints.
+        self._param_clients = {
+            t: (
+                self.create_client(ListParameters, f"{t}/list_parameters"),
+                self.create_client(GetParameters, f"{t}/get_parameters"),
+            )
+            for t in targets
+        }
+        self._param_sent: dict[str, float] = {}  # node -> when the last request went out
+        for target in targets:
+            self._first_query(executor, target)
+        self._param_timer = self.create_timer(0.5, self._param_tick)
+        self._param_tick()
 
-        Returns ``({node: {name: value}}, [notes on nodes that could not be queried])``.
-        Each wait is bounded by ``opts.param_timeout``; messages keep being recorded meanwhile
-        because this spins the recorder's own executor.
-        """
-        params: dict[str, Any] = {}
-        notes: list[str] = []
-        for target in self.opts.param_nodes:
-            target = target if target.startswith("/") else "/" + target
-            # Ask the service even if the node name is not in the graph yet: node names
-            # arrive later than service endpoints, and the wait is bounded anyway.
-            try:
-                params[target] = self._query_node(executor, target)
-            except TimeoutError as err:
-                notes.append(f"{target}: not running ({err})")
-        return params, notes
-
-    def _call(self, executor: Any, client: Any, request: Any, what: str) -> Any:
+    def _first_query(self, executor: Any, target: str) -> None:
+        """The blocking query at start, bounded by ``opts.param_timeout`` per call."""
         timeout = self.opts.param_timeout
+        list_client, get_client = self._param_clients[target]
         deadline = time.monotonic() + timeout
-        while not client.service_is_ready():
+        while not list_client.service_is_ready():
             if time.monotonic() > deadline:
-                raise TimeoutError(f"{what} service not available within {timeout} s")
+                self._param_errors[target] = f"list_parameters not available within {timeout} s"
+                return
             executor.spin_once(timeout_sec=0.01)
-        future = client.call_async(request)
-        executor.spin_until_future_complete(future, timeout_sec=timeout)
-        if not future.done():
-            client.remove_pending_request(future)
-            raise TimeoutError(f"{what} did not answer within {timeout} s")
-        return future.result()
+        names: list[str] = []
+        for client, request in (
+            (list_client, ListParameters.Request(depth=0)),
+            (get_client, None),
+        ):
+            future = client.call_async(request or GetParameters.Request(names=names))
+            executor.spin_until_future_complete(future, timeout_sec=timeout)
+            if not future.done():
+                client.remove_pending_request(future)
+                self._param_errors[target] = f"no answer within {timeout} s"
+                return
+            if request is not None:
+                names = list(future.result().result.names)
+        values: list[ParameterValue] = future.result().values
+        self._params[target] = {
+            n: _plain(parameter_value_to_python(v)) for n, v in zip(names, values, strict=False)
+        }
 
-    def _query_node(self, executor: Any, target: str) -> dict[str, Any]:
-        list_client = self.create_client(ListParameters, f"{target}/list_parameters")
-        get_client = self.create_client(GetParameters, f"{target}/get_parameters")
-        try:
-            names = self._call(
-                executor, list_client, ListParameters.Request(depth=0), "list_parameters"
-            ).result.names
-            values: list[ParameterValue] = self._call(
-                executor, get_client, GetParameters.Request(names=list(names)), "get_parameters"
-            ).values
-            return {
-                n: _plain(parameter_value_to_python(v)) for n, v in zip(names, values, strict=False)
-            }
-        finally:
-            self.destroy_client(list_client)
-            self.destroy_client(get_client)
+    def _param_tick(self) -> None:
+        if self._metadata_written:
+            return
+        now = time.monotonic()
+        timeout = self.opts.param_timeout
+        for target, (list_client, _) in self._param_clients.items():
+            if target in self._params:
+                continue
+            sent = self._param_sent.get(target)
+            if sent is not None and now - sent < timeout:
+                continue  # an answer may still come: a busy recorder takes it late
+            if sent is not None:
+                self._param_errors[target] = f"no answer within {timeout} s, asked again"
+            if not list_client.service_is_ready():
+                self._param_errors.setdefault(target, "list_parameters service not available")
+                continue
+            # Earlier requests stay pending: whichever answer comes first is taken.
+            future = list_client.call_async(ListParameters.Request(depth=0))
+            future.add_done_callback(lambda f, t=target: self._on_param_names(t, f))
+            self._param_sent[target] = now
+        if len(self._params) == len(self._param_clients) or now >= self._param_deadline:
+            self._finish_parameter_capture(f"within {self.opts.param_wait} s")
+
+    def _on_param_names(self, target: str, future: Any) -> None:
+        if future.cancelled() or target in self._params or self._metadata_written:
+            return
+        names = list(future.result().result.names)
+        get_client = self._param_clients[target][1]
+        second = get_client.call_async(GetParameters.Request(names=names))
+        second.add_done_callback(lambda f: self._on_param_values(target, names, f))
+
+    def _on_param_values(self, target: str, names: list[str], future: Any) -> None:
+        if future.cancelled() or target in self._params or self._metadata_written:
+            return
+        values: list[ParameterValue] = future.result().values
+        self._params[target] = {
+            n: _plain(parameter_value_to_python(v)) for n, v in zip(names, values, strict=False)
+        }
+        self._param_errors.pop(target, None)
+        self.get_logger().info(f"parameters of {target} stored")
+        if len(self._params) == len(self._param_clients):
+            self._finish_parameter_capture("")
+
+    def _finish_parameter_capture(self, when: str) -> None:
+        """Write the record with what came; WARN for each node without parameters."""
+        if self._metadata_written:
+            return
+        notes = self.missing_notes(when)
+        self.write_run_metadata(dict(self._params), notes)
+        for note in notes:
+            self.get_logger().warning(f"parameters not stored: {note}")
+        timer = getattr(self, "_param_timer", None)
+        if timer is not None:
+            timer.cancel()
+
+    def missing_notes(self, when: str) -> list[str]:
+        """One note per parameter node that has not answered yet."""
+        return [
+            f"{t}: not running, no parameters {when} ({self._param_errors.get(t, 'no answer yet')})"
+            for t in self._param_clients
+            if t not in self._params
+        ]
 
     def write_run_metadata(self, params: dict[str, Any], notes: list[str]) -> None:
-        """Store the ``cdpr_run`` metadata record."""
+        """Store the ``cdpr_run`` metadata record (once)."""
+        if self._metadata_written:
+            return
+        self._metadata_written = True
         o = self.opts
         record = {
             "parameters": yaml.safe_dump(params, sort_keys=True, default_flow_style=False),
@@ -379,7 +455,14 @@ class Recorder(Node):
             "topics": "\n".join(sorted(self._sinks)),
         }
         record.update(o.meta)
-        self.writer.add_metadata("cdpr_run", record)
+        # A SIGINT in the middle would leave half a record in the chunk: hold it back.
+        # (The capture's timer runs in the main thread, where the handler runs.)
+        stop_signals = {signal.SIGINT, signal.SIGTERM}
+        blocked = signal.pthread_sigmask(signal.SIG_BLOCK, stop_signals)
+        try:
+            self.writer.add_metadata("cdpr_run", record)
+        finally:
+            signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
 
     def _on_chunk_timer(self) -> None:
         if not self.writer.closed:
@@ -427,6 +510,8 @@ class Recorder(Node):
             return self.path
         self._finished = True
         try:
+            # stopped while waiting for parameter nodes: the record names them
+            self._finish_parameter_capture("before the recorder stopped")
             if not self.writer.closed:
                 self.writer.add_metadata("cdpr_loss", self.losses())
             for name, sink in self._sinks.items():
@@ -479,6 +564,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--discovery-wait", type=float, default=d.discovery_wait, metavar="SEC")
     p.add_argument("--param-nodes", nargs="*", default=list(DEFAULT_PARAM_NODES), metavar="NODE")
     p.add_argument("--param-timeout", type=float, default=d.param_timeout, metavar="SEC")
+    p.add_argument(
+        "--param-wait", type=float, default=d.param_wait, metavar="SEC",
+        help="ask parameter nodes that did not answer again for this long, then warn",
+    )  # fmt: skip
     p.add_argument("--executor", choices=("single", "events"), default=d.executor)
     p.add_argument("--compression", choices=("zstd", "lz4", "none"), default=d.compression)
     p.add_argument(
@@ -527,6 +616,7 @@ def parse_args(argv: Sequence[str]) -> tuple[RecorderOptions, set[str]]:
         discovery_wait=ns.discovery_wait,
         param_nodes=list(ns.param_nodes),
         param_timeout=ns.param_timeout,
+        param_wait=ns.param_wait,
         executor=ns.executor,
         compression=ns.compression,
         chunk_duration=ns.chunk_duration,
@@ -580,10 +670,7 @@ def main(args: Sequence[str] | None = None) -> int:
         unknown = node.subscribe_pending_extra_topics()
         for name in unknown:
             node.get_logger().warning(f"{name}: no publisher, type unknown; not recorded")
-        params, notes = node.collect_parameters(executor)
-        for note in notes:
-            node.get_logger().info(f"parameters not stored: {note}")
-        node.write_run_metadata(params, notes)
+        node.start_parameter_capture(executor)
         node.get_logger().info("recording")
         # Bounded spins: a signal that shuts the context down must end the loop even when no
         # callback returns control to Python (EventsExecutor).

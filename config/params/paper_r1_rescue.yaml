@@ -11,6 +11,7 @@ cdpr_sim_node:
     hold_timeout: 60.0               # s
     hold_until_first_setpoint: true
     wait_for_subscribers: 2          # force node + recorder matched before the motion starts
+    goal_pose: [0.65, 0.5]           # m: the sim judges the outcome by it (= the force node's)
     lockstep_timeout: 0.02           # s: wait for the controller's answer to each state
 
 cdpr_force_node:
@@ -27,3 +28,10 @@ cdpr_force_node:
     zeta: 400.0                      # N/m
     rho0: 0.2                        # m
     Dp: 110.0                        # N s/m
+
+cdpr_viz_node:                       # markers for RViz / Foxglove (config/foxglove/cdpr.json)
+  ros__parameters:
+    robot_file: paper_r1_frame
+    goal_pose: [0.65, 0.5]
+    f_min: 5.0
+    f_max: 150.0

@@ -16,6 +16,7 @@ cdpr_sim_node:
     hold_timeout: 60.0               # s: give up if no controller shows up
     hold_until_first_setpoint: true
     wait_for_subscribers: 2          # force node + recorder matched before the motion starts
+    goal_pose: [0.75, 0.75]          # m: the sim judges the outcome by it (= the force node's)
     fifo_priority: 30                # real-time stepping thread: states on time (latency p99 -40 %)
     lockstep_timeout: 0.02           # s: wait for the controller's answer to each state
     cpu_affinity: [0]                # CPU 1 is the force loop's (see cdpr_force_node)
@@ -41,6 +42,14 @@ cdpr_force_node:
     rho0: 0.2                        # m
     Dp: 110.0                        # N s/m
     stale_timeout: 0.05              # s
+
+cdpr_viz_node:                       # markers for RViz / Foxglove (config/foxglove/cdpr.json)
+  ros__parameters:
+    robot_file: paper_r2_frame
+    goal_pose: [0.75, 0.75]          # m
+    f_min: 5.0                       # N: cables drawn green ...
+    f_max: 150.0                     # N: ... to red
+    cpu_affinity: [0]
 
 cdpr_recorder:
   ros__parameters:
