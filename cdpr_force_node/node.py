@@ -648,7 +648,6 @@ class ForceNode(Node):
         msg.param_generation = snap.generation
         self.pub_setpoint.publish(msg)
         self._effort.data = fa
-        self._effort.layout.data_offset = msg.cycle & 0xFFFF_FFFF  # pairs it with its setpoint
         self.pub_effort.publish(self._effort)
 
     def _account(self, t0: float, compute: float, producer: Producer) -> None:

@@ -1,9 +1,10 @@
 """Loss accounting of the recorder: the counter of each counted stream, read from its CDR
 bytes without decoding the message, and the gaps between consecutive counters.
 
-Counted: ``WinchSetpoint.cycle``, ``PlatformState.step`` and the effort array's
-``layout.data_offset`` (the force node puts its setpoint's cycle mod 2^32 there; a forward
-command controller reads only ``data``). A full decode costs 0.2-3 ms per message in rclpy
+Counted: ``WinchSetpoint.cycle`` and ``PlatformState.step``. The effort array carries no
+counter (its layout is the winches' business: a consumer that honours ``data_offset`` would
+read past the data), so it is counted against the setpoint cycles it was published with
+(:func:`paired_missing`). A full decode costs 0.2-3 ms per message in rclpy
 on a loaded machine; walking to the counter costs a few struct reads.
 
 The walk follows the .msg fields in order with XCDR1 alignment (relative to the end of the
@@ -17,7 +18,7 @@ import struct
 from collections.abc import Callable
 from dataclasses import dataclass
 
-__all__ = ["COUNTED", "GapCount", "effort_cycle", "setpoint_cycle", "state_step"]
+__all__ = ["COUNTED", "GapCount", "paired_missing", "setpoint_cycle", "state_step"]
 
 
 class _Walk:
@@ -59,15 +60,6 @@ class _Walk:
     def header(self) -> None:  # std_msgs/Header: stamp (int32, uint32), frame_id
         self.skip(8, 4)
         self.string()
-
-
-def effort_cycle(cdr: bytes) -> int:
-    """``layout.data_offset`` of a ``std_msgs/Float64MultiArray``."""
-    w = _Walk(cdr)
-    for _ in range(w.u32()):  # layout.dim: label, size, stride
-        w.string()
-        w.skip(8, 4)
-    return w.u32()
 
 
 def setpoint_cycle(cdr: bytes) -> int:
@@ -145,5 +137,14 @@ class GapCount:
 COUNTED: dict[str, tuple[Callable[[bytes], int], int]] = {
     "cdpr_msgs/msg/WinchSetpoint": (setpoint_cycle, 0),
     "cdpr_msgs/msg/PlatformState": (state_step, 0),
-    "std_msgs/msg/Float64MultiArray": (effort_cycle, 1 << 32),
 }
+
+
+def paired_missing(received: int, setpoints: GapCount) -> int:
+    """Arrays published one per setpoint (the effort commands) missing over the setpoint
+    cycles this recording spans: the span minus what came (>= 0; the first arrays of a
+    recording may match a cycle or two after the first setpoint's)."""
+    if setpoints.received == 0:
+        return 0
+    span = setpoints.last - setpoints.first + 1
+    return max(span - received, 0)

@@ -71,7 +71,7 @@ from cdpr_ros_common.config_errors import (
 )
 from cdpr_ros_common.realtime import pin_process
 from cdpr_tools.bag import BagError, BagWriter, normalize_type_name
-from cdpr_tools.loss import COUNTED, GapCount
+from cdpr_tools.loss import COUNTED, GapCount, paired_missing
 from cdpr_tools.procs import split_ros_args
 
 __all__ = ["Recorder", "RecorderOptions", "main", "parse_args"]
@@ -242,7 +242,7 @@ class Recorder(Node):
                 self._subscribe_extra(name, type_name)
         # On disk within ms of the start: header (BagWriter) and a first cdpr_run record
         # (no parameters yet; the complete one follows the query and wins: last record).
-        self.write_run_metadata({}, ["not queried yet (the recorder stopped first)"])
+        self.write_run_metadata({}, ["not queried yet (the recorder stopped first)"], final=False)
         if self.opts.chunk_duration > 0:
             period = min(0.05, self.opts.chunk_duration / 4)
             self._chunk_timer = self.create_timer(period, self._on_chunk_timer)
@@ -430,11 +430,14 @@ class Recorder(Node):
             if t not in self._params
         ]
 
-    def write_run_metadata(self, params: dict[str, Any], notes: list[str]) -> None:
-        """Store the ``cdpr_run`` metadata record (once)."""
+    def write_run_metadata(
+        self, params: dict[str, Any], notes: list[str], final: bool = True
+    ) -> None:
+        """Store the ``cdpr_run`` metadata record: the final one once (readers take the
+        last record); ``final=False``: the placeholder at the start, which a crash leaves."""
         if self._metadata_written:
             return
-        self._metadata_written = True
+        self._metadata_written = final
         o = self.opts
         record = {
             "parameters": yaml.safe_dump(params, sort_keys=True, default_flow_style=False),
@@ -495,13 +498,22 @@ class Recorder(Node):
         return taken
 
     def losses(self) -> dict[str, str]:
-        """Per counted topic (setpoint cycle, state step, effort data_offset): what came and
-        what is missing between the first and the last counter received."""
-        return {
+        """Per counted topic (setpoint cycle, state step): what came and what is missing
+        between the first and the last counter received; the effort arrays (one per
+        setpoint, no counter of their own) against the setpoint cycles that span."""
+        out = {
             name: sink.gaps.summary()
             for name, sink in self._sinks.items()
             if sink.gaps is not None and sink.gaps.received
         }
+        setpoints = self._sinks.get(topic_table.SETPOINT.name)
+        if topic_table.EFFORT_COMMANDS.name in self._sinks and setpoints and setpoints.gaps:
+            got = self.writer.message_counts.get(topic_table.EFFORT_COMMANDS.name, 0)
+            missing = paired_missing(got, setpoints.gaps)
+            out[topic_table.EFFORT_COMMANDS.name] = (
+                f"received {got}, missing {missing} of the setpoint cycles recorded"
+            )
+        return out
 
     def finish(self) -> Path:
         """Register message-less topics, store the ``cdpr_loss`` record and close the file;

@@ -290,10 +290,9 @@ def test_sample_bag_names_its_own_file() -> None:
 def test_counters_read_from_cdr_match_rclpy_decoding() -> None:
     import numpy as np
     from rclpy.serialization import deserialize_message
-    from std_msgs.msg import MultiArrayDimension
 
     from cdpr_msgs.msg import PlatformState, WinchSetpoint
-    from cdpr_tools.loss import effort_cycle, setpoint_cycle, state_step
+    from cdpr_tools.loss import setpoint_cycle, state_step
 
     rng = np.random.default_rng(17)
 
@@ -314,16 +313,9 @@ def test_counters_read_from_cdr_match_rclpy_decoding() -> None:
             command_age=-1.0, drive_state=2,
         )  # fmt: skip
         st.header.frame_id = "b" * n()
-        ef = Float64MultiArray(data=list(rng.normal(size=n())))
-        ef.layout.dim = [MultiArrayDimension(label="c" * n(), size=5, stride=5)] * n(3)
-        ef.layout.data_offset = c % 2**32
-        for msg, walk, field in (
-            (sp, setpoint_cycle, "cycle"), (st, state_step, "step"), (ef, effort_cycle, None)
-        ):  # fmt: skip
+        for msg, walk, field in ((sp, setpoint_cycle, "cycle"), (st, state_step, "step")):
             cdr = serialize_message(msg)
-            decoded = deserialize_message(cdr, type(msg))
-            want = getattr(decoded, field) if field else decoded.layout.data_offset
-            assert walk(cdr) == want
+            assert walk(cdr) == getattr(deserialize_message(cdr, type(msg)), field)
 
 
 def test_gap_count_counts_missing_counters_and_wraps() -> None:

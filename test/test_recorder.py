@@ -136,7 +136,6 @@ def stream_payloads(i: int) -> list[bytes]:
     st.header.frame_id = "B"
     sp = WinchSetpoint(cycle=i, forces=[2.0, 3.0, float(i), 5.0], method_name="puncture")
     ef = Float64MultiArray(data=[float(i), -1.0, 0.5, 2.0])
-    ef.layout.data_offset = i  # the setpoint's cycle, as the force node sends it
     return [serialize_message(m) for m in (st, sp, ef)]
 
 
@@ -229,8 +228,13 @@ def test_recorder_records_all_topics_byte_identical(ros_domain: int, tmp_path: P
         assert params["/cdpr_force_node"]["method"] == "puncture"
         assert "/cdpr_sim_node: not running" in run["parameter_nodes_missing"]
         loss = bag.metadata["cdpr_loss"]  # every message came (asserted above): none missing
-        for spec, _ in STREAMS:
-            assert loss[spec.name] == f"received {n}, missing 0 in 0 gaps", loss
+        for spec, _ in STREAMS:  # the effort arrays: against the setpoint cycles
+            tail = (
+                "of the setpoint cycles recorded"
+                if spec is topics.EFFORT_COMMANDS
+                else ("in 0 gaps")
+            )
+            assert loss[spec.name] == f"received {n}, missing 0 {tail}", loss
         info = bag.bag_metadata
         assert info["version"] == 9 and info["message_count"] == bag.message_count
         # the rosbag2 record names the file it is in (a rosbag2 folder built from it works)

@@ -261,7 +261,7 @@ def test_publish_sends_what_the_rclpy_path_sends(rig, threaded):
         np.testing.assert_array_equal(msg.forces, res.forces)
         np.testing.assert_array_equal(eff.data, res.forces)
         assert eff.layout.dim[0].label == "cables" and eff.layout.dim[0].size == robot.m
-        assert eff.layout.data_offset == msg.cycle == 1000 + k  # countable, paired (#17)
+        assert eff.layout.data_offset == 0 and msg.cycle == 1000 + k  # a plain layout
         assert list(msg.cable_active) == active.tolist()
         np.testing.assert_array_equal(msg.desired_wrench, w)
         np.testing.assert_array_equal(msg.achieved_wrench, w - res.residual)

@@ -440,7 +440,6 @@ static int32_t publish_now(cdpr_io_t *io, const rcl_publisher_t *setpoint_pub,
   memcpy(io->effort.data.data, in->forces, (size_t)m * sizeof(double));
   /* the setpoint's cycle mod 2^32: effort arrays can be counted and paired (a forward
    * command controller reads only data) */
-  io->effort.layout.data_offset = (uint32_t)in->cycle;
   for (int32_t i = 0; i < m; ++i) s->cable_active.data[i] = in->active[i] != 0;
   memcpy(s->desired_wrench.data, in->desired, (size_t)n * sizeof(double));
   memcpy(s->achieved_wrench.data, in->achieved, (size_t)n * sizeof(double));
