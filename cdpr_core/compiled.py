@@ -61,7 +61,7 @@ class _Problem(ctypes.Structure):
         ("hi", _vp),
         ("p", _d),
         ("f_tol", _d),
-        ("d_tol_sq", _d),
+        ("d_tol", _d),
         ("rank_tol", _d),
         ("d2", _vp),
         ("f_out", _vp),
@@ -133,7 +133,7 @@ class CompiledKernel:
     lo, hi : their force limits [N].
     icf : feasible method is the improved closed form (else the puncture method).
     p : nearest-corner exponent (eq. 12).
-    f_tol : feasibility tolerance [N]; d_tol_sq : on-S distance threshold [N^2].
+    f_tol : feasibility tolerance [N]; d_tol : on-S distance threshold [N].
     rank_tol : relative singular-value threshold of the rank test (solution_space).
     """
 
@@ -147,7 +147,7 @@ class CompiledKernel:
         icf: bool,
         p: float,
         f_tol: float,
-        d_tol_sq: float,
+        d_tol: float,
         rank_tol: float = 1e-6,
     ) -> None:
         lib, why = load()
@@ -166,7 +166,7 @@ class CompiledKernel:
         self._problem = _Problem(
             n, m_all, m, int(bool(icf)),
             *(a.ctypes.data for a in (self.AT, self.w, self._idx, self._lo, self._hi)),
-            float(p), float(f_tol), float(d_tol_sq), float(rank_tol),
+            float(p), float(f_tol), float(d_tol), float(rank_tol),
             *(a.ctypes.data for a in (self._d2, self.forces, self.residual)),
         )  # fmt: skip
         self._ref = ctypes.addressof(self._problem)

@@ -19,7 +19,13 @@ from numpy.typing import ArrayLike, NDArray
 from . import closed_form as _cf
 from . import compiled as _compiled
 from .errors import InputError, SolverError
-from .nearest_corner import blend_corners, box_corners, corner_distances_sq, corner_weights
+from .nearest_corner import (
+    blend_corners,
+    box_corners,
+    corner_distances_sq,
+    corner_weights,
+    problem_scale,
+)
 from .puncture import puncture_from_factor
 from .slack_qp import SlackQP
 from .solution_space import GramFactor, gram_factor
@@ -188,8 +194,10 @@ def nearest_corner(
     p = _check_p(p)
     FE = box_corners(lo, hi)
     fac = gram_factor(AT)
-    d2 = corner_distances_sq(FE @ AT.T, w, fac.G_pinv)
-    return blend_corners(FE, corner_weights(d2, p, (d_tol * float(hi.max())) ** 2), lo, hi)
+    s = problem_scale(w, lo, hi)  # distances of the scaled problem: finite for any finite w
+    d2 = corner_distances_sq(FE @ AT.T, w, fac.G_pinv, s)
+    d_tol_sq = (s * d_tol * float(hi.max())) ** 2
+    return blend_corners(FE, corner_weights(d2, p, d_tol_sq), lo, hi)
 
 
 def puncture(
@@ -334,10 +342,13 @@ class ForceDistributor:
         self._idx = idx
         self._all_active = idx.size == self.m
         self._lo_a, self._hi_a = self._lo[idx], self._hi[idx]
+        # What may leave a node (controller.guard_forces): [f_min, f_max] intact, 0 N removed
+        self.out_lo = np.where(self.active, self._lo, 0.0)
+        self.out_hi = np.where(self.active, self._hi, 0.0)
         self._FE = box_corners(self._lo_a, self._hi_a) if 0 < idx.size <= 20 else None
         # the numpy methods scale tol by the active cables' largest f_max
         self._f_tol_a = cfg.tol * float(self._hi_a.max()) if idx.size else 0.0
-        self._d_tol_sq = (cfg.d_tol * float(self._hi.max())) ** 2
+        self._d_tol = cfg.d_tol * float(self._hi.max())  # [N]; squared once scaled
         ft = 0.5 * (self._lo + self._hi) if cfg.f_target is None else np.asarray(cfg.f_target)
         self._f_target_a = ft[idx]
         self._feasible_producer = (
@@ -374,7 +385,7 @@ class ForceDistributor:
         self.backend_note = "compiled"
         icf = cfg.feasible_method is FeasibleMethod.IMPROVED_CLOSED_FORM
         return _compiled.CompiledKernel(
-            self.n, self.m, idx, self._lo_a, self._hi_a, icf, cfg.p, self._f_tol_a, self._d_tol_sq
+            self.n, self.m, idx, self._lo_a, self._hi_a, icf, cfg.p, self._f_tol_a, self._d_tol
         )
 
     @property
@@ -515,9 +526,10 @@ class ForceDistributor:
         FE = self._FE
         if FE is None:
             raise InputError("nearest corner supports at most 20 active cables")
-        d2 = corner_distances_sq(FE @ A.T, w, fac.G_pinv)
+        s = problem_scale(w, self._lo_a, self._hi_a)  # finite distances for any finite w
+        d2 = corner_distances_sq(FE @ A.T, w, fac.G_pinv, s)
         return blend_corners(
-            FE, corner_weights(d2, self.config.p, self._d_tol_sq), self._lo_a, self._hi_a
+            FE, corner_weights(d2, self.config.p, (s * self._d_tol) ** 2), self._lo_a, self._hi_a
         )
 
 

@@ -18,10 +18,18 @@ Beyond the paper: when A^T lacks full row rank (m < n after breaks, or a singula
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["blend_corners", "box_corners", "corner_distances_sq", "corner_weights"]
+__all__ = [
+    "blend_corners",
+    "box_corners",
+    "corner_distances_sq",
+    "corner_weights",
+    "problem_scale",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -44,16 +52,36 @@ def box_corners(f_min: FloatArray, f_max: FloatArray) -> FloatArray:
     return f_min + bits * (f_max - f_min)
 
 
-def corner_distances_sq(FE_AT: FloatArray, w: FloatArray, G_pinv: FloatArray) -> FloatArray:
-    """d_j^2 = e_j^T (A^T A)^+ e_j, e_j = A^T F_E,j + w (eq. 11 without projections).
+def problem_scale(w: FloatArray, f_min: FloatArray, f_max: FloatArray) -> float:
+    """A power of two s with s * max(|w|, |f_min|, |f_max|) in [0.5, 1) (1 for all zeros).
+
+    The weights (eq. 12) depend only on ratios of distances, so the distances may be taken
+    in the scaled problem (s w, s F_E,j): d_j^2 of a wrench of 1e153 N or more overflows,
+    (s d_j)^2 stays near 1. A power of two scales without rounding.
+
+    >>> problem_scale(np.array([3.0, -1e300]), np.array([1.0]), np.array([10.0])) * 1e300
+    0.7466108948025751
+    """
+    big = max(
+        float(np.abs(w).max(initial=0.0)), float(np.abs(f_min).max()), float(np.abs(f_max).max())
+    )
+    return math.ldexp(1.0, -math.frexp(big)[1]) if big > 0.0 else 1.0
+
+
+def corner_distances_sq(
+    FE_AT: FloatArray, w: FloatArray, G_pinv: FloatArray, scale: float = 1.0
+) -> FloatArray:
+    """(s d_j)^2 = s^2 e_j^T (A^T A)^+ e_j, e_j = A^T F_E,j + w (eq. 11 without projections).
 
     Parameters
     ----------
     FE_AT : (2^m, n) ndarray  the corners mapped to wrench space, F_E @ A (rows A^T F_E,j).
     w : (n,) ndarray          desired wrench.
     G_pinv : (n, n) ndarray   (A^T A)^+.
+    scale : float             s, e.g. problem_scale(w, f_min, f_max): keeps d^2 finite.
     """
-    E = FE_AT + w
+    E = FE_AT * scale
+    E += w * scale
     return np.einsum("ij,ij->i", E @ G_pinv, E)
 
 

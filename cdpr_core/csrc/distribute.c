@@ -329,15 +329,28 @@ static double corner_weight(double ratio, double half_p) {
  * (eq. 13), summed per row (high cables) and per column (low cables). d2 holds 2^m. */
 HOT_CLONES
 static void nearest_corner(int n, int m, const double *A, const double *w, const double *lo,
-                           const double *hi, const gram_t *g, double p, double d_tol_sq,
+                           const double *hi, const gram_t *g, double p, double d_tol,
                            double *d2, double *f) {
     const int k = g->rank, L = m < LOW_BITS ? m : LOW_BITS, NL = 1 << L;
     const unsigned long NH = 1ul << (m - L);
     double z0[MAXN], zh[MAXN], U[MAXN * MAXM], e0[MAXN], acc[MAXM];
     double P[MAXN][1 << LOW_BITS], T[1 << LOW_BITS];
+    /* Distances of the problem scaled by a power of two sc (nearest_corner.problem_scale):
+     * the weights depend only on ratios of distances, and d^2 of a wrench of 1e153 or more
+     * would overflow (inf / inf = NaN forces); scaled, d^2 stays near 1. */
+    double big = 0.0;
+    for (int r = 0; r < n; ++r) big = fabs(w[r]) > big ? fabs(w[r]) : big;
+    for (int c = 0; c < m; ++c) {
+        big = fabs(lo[c]) > big ? fabs(lo[c]) : big;
+        big = fabs(hi[c]) > big ? fabs(hi[c]) : big;
+    }
+    int ex = 0;
+    if (big > 0.0) frexp(big, &ex);
+    const double sc = ldexp(1.0, -ex);
+    const double d_tol_sq = (sc * d_tol) * (sc * d_tol); /* on S: d_j <= d_tol */
     for (int r = 0; r < n; ++r) {
-        double s = w[r];
-        for (int c = 0; c < m; ++c) s += A[r * m + c] * lo[c];
+        double s = sc * w[r];
+        for (int c = 0; c < m; ++c) s += A[r * m + c] * (sc * lo[c]);
         e0[r] = s;
     }
     for (int q = 0; q < k; ++q) {
@@ -347,7 +360,7 @@ static void nearest_corner(int n, int m, const double *A, const double *w, const
         for (int c = 0; c < m; ++c) {
             double u = 0.0;
             for (int r = 0; r < n; ++r) u += g->Wh[q * n + r] * A[r * m + c];
-            U[q * m + c] = u * (hi[c] - lo[c]);
+            U[q * m + c] = u * (sc * hi[c] - sc * lo[c]);
         }
         P[q][0] = 0.0;
         for (int l = 1; l < NL; ++l) P[q][l] = P[q][l & (l - 1)] + U[q * m + __builtin_ctz(l)];
@@ -432,7 +445,7 @@ typedef struct {
     const double *w;      /* n */
     const int *idx;       /* m active cables */
     const double *lo, *hi;
-    double p, f_tol, d_tol_sq, rank_tol;
+    double p, f_tol, d_tol, rank_tol;
     double *d2, *f_out, *res_out;
     int rank;
 } cdpr_problem_t;
@@ -441,7 +454,7 @@ typedef struct {
  * One cycle of ForceDistributor.compute on the active cables of P.
  *
  * mode: MODE_AUTO (feasible method, else nearest corner), MODE_NC, MODE_FEASIBLE.
- * f_tol: feasibility tolerance [N]; d_tol_sq: on-S threshold [N^2].
+ * f_tol: feasibility tolerance [N]; d_tol: on-S distance threshold [N].
  * Writes f_out (m_all forces, 0 for inactive cables), res_out = A^T f + w (n), rank.
  * Returns the producer (PRODUCER_*), NOT_FOUND (MODE_FEASIBLE found nothing),
  * BAD_VALUES (NaN/Inf in A^T or w) or BAD_SIZES.
@@ -468,7 +481,7 @@ int cdpr_run(cdpr_problem_t *P, int mode) {
     }
     if (producer < 0) {
         if (mode == MODE_FEASIBLE) return NOT_FOUND;
-        nearest_corner(n, m, A, P->w, P->lo, P->hi, &g, P->p, P->d_tol_sq, P->d2, f);
+        nearest_corner(n, m, A, P->w, P->lo, P->hi, &g, P->p, P->d_tol, P->d2, f);
         producer = PRODUCER_NC;
     }
     for (int c = 0; c < m_all; ++c) P->f_out[c] = 0.0;
