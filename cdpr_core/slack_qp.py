@@ -23,6 +23,7 @@ __all__ = ["SlackQP", "SlackQPResult"]
 FloatArray = NDArray[np.float64]
 
 _OK = {int(osqp.SolverStatus.OSQP_SOLVED), int(osqp.SolverStatus.OSQP_SOLVED_INACCURATE)}
+_OSQP_INFTY = 1e30  # OSQP's infinity: bounds at or beyond it are +-inf
 
 
 class SlackQPResult(NamedTuple):
@@ -100,15 +101,35 @@ class SlackQP:
         self._l[n:] = f_min
         self._u[n:] = f_max
         self._q[: self.m] = -2.0 * self.D2 * f_target
-        self._solver.update(q=self._q, l=self._l, u=self._u, Ax=self._Ax)
+        # OSQP reads |values| >= 1e30 as infinite and refuses such bounds (l = u = -w); a
+        # refused update leaves the previous problem in place, whose solve would return the
+        # previous cycle's forces as "solved". Such data is reported, never solved.
+        big = max(float(np.abs(w).max()), float(np.abs(AT).max()))
+        if not big < _OSQP_INFTY:
+            return self._failed(AT, w, f_min, f_max, f_target, "data beyond 1e30 (OSQP_INFTY)")
+        try:
+            code = self._solver.update(q=self._q, l=self._l, u=self._u, Ax=self._Ax)
+        except (ValueError, RuntimeError) as err:
+            return self._failed(AT, w, f_min, f_max, f_target, f"update rejected: {err}")
+        if isinstance(code, int) and code != 0:
+            return self._failed(AT, w, f_min, f_max, f_target, f"update rejected (code {code})")
         res = self._solver.solve(raise_error=False)
         if res.info.status_val not in _OK or res.x is None or not np.all(np.isfinite(res.x)):
-            return SlackQPResult(
-                np.clip(f_target, f_min, f_max),
-                -(AT @ f_target + w),
-                str(res.info.status),
-                int(res.info.iter),
-                False,
+            return self._failed(
+                AT, w, f_min, f_max, f_target, str(res.info.status), int(res.info.iter)
             )
         f = np.clip(res.x[: self.m], f_min, f_max)
         return SlackQPResult(f, res.x[self.m :], str(res.info.status), int(res.info.iter), True)
+
+    @staticmethod
+    def _failed(
+        AT: FloatArray,
+        w: FloatArray,
+        f_min: FloatArray,
+        f_max: FloatArray,
+        f_target: FloatArray,
+        status: str,
+        iterations: int = 0,
+    ) -> SlackQPResult:
+        f = np.clip(f_target, f_min, f_max)
+        return SlackQPResult(f, -(AT @ f + w), status, iterations, False)
