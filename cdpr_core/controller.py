@@ -8,6 +8,8 @@ test_compiled holds the two to each other).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numpy.typing import NDArray
 
@@ -18,7 +20,7 @@ from .geometry import structure_matrix
 from .robot import RobotModel
 from .wrench import FieldGains, desired_wrench
 
-__all__ = ["controller_step", "safe_hold"]
+__all__ = ["controller_step", "guard_forces", "safe_hold"]
 
 FloatArray = NDArray[np.float64]
 
@@ -27,6 +29,57 @@ def safe_hold(distributor: ForceDistributor, w: FloatArray, status: str) -> Dist
     """f_min on the intact cables and 0 N on removed ones: what a winch can always hold."""
     forces = np.where(distributor.active, distributor.f_min, 0.0)
     return DistributionResult(forces, Producer.SAFE_HOLD, False, w, status)
+
+
+def guard_forces(
+    res: DistributionResult, w: FloatArray, distributor: ForceDistributor
+) -> tuple[DistributionResult, FloatArray, str]:
+    """The output guard, the last step before a setpoint is published: whatever produced
+    ``res``, every force is finite, an intact cable's force is in [f_min, f_max] and a
+    removed cable's is exactly 0 N; the wrench w and the residual are finite.
+
+    Returns (res, w, "") when they are; otherwise the safe hold (f_min on the intact cables,
+    0 N on removed ones, status "output guard: <cause>"), a finite w and the cause.
+
+    >>> d = ForceDistributor(1, [0.0, 0.0], [10.0, 10.0])
+    >>> nc = Producer.NEAREST_CORNER
+    >>> bad = DistributionResult(np.array([np.nan, 5.0]), nc, False, np.zeros(1))
+    >>> held, w, cause = guard_forces(bad, np.zeros(1), d)
+    >>> held.forces, held.producer.name, cause
+    (array([0., 0.]), 'SAFE_HOLD', 'nearest_corner commanded nan N on cable 0')
+
+    # called from the 2 kHz tick
+    """
+    f, lo, hi = res.forces, distributor.out_lo, distributor.out_hi
+    # NaN fails both comparisons, +-Inf one of them: two comparisons check it all
+    if f.shape == lo.shape and (f >= lo).all() and (f <= hi).all():
+        if _finite(w, res.residual):
+            return res, w, ""
+        cause = f"{res.producer.name.lower()} gave a non-finite wrench or residual"
+    else:
+        cause = _force_fault(res, lo, hi, distributor.active)
+    w = w if w.shape == (distributor.n,) and _finite(w, w) else np.zeros(distributor.n)
+    return safe_hold(distributor, w, f"output guard: {cause}"), w, cause
+
+
+def _finite(a: FloatArray, b: FloatArray) -> bool:
+    # called from the 2 kHz tick (a sum would be cheaper, but may overflow and warn)
+    return bool(np.isfinite(a).all()) and bool(np.isfinite(b).all())
+
+
+def _force_fault(res: DistributionResult, lo: FloatArray, hi: FloatArray, active) -> str:
+    """What is wrong with the forces, for the log and /diagnostics (the first bad cable)."""
+    who = res.producer.name.lower()
+    f = np.asarray(res.forces, dtype=float)
+    if f.shape != lo.shape:
+        return f"{who} gave {f.shape} forces for {lo.shape[0]} cables"
+    bad = np.flatnonzero(~((f >= lo) & (f <= hi)))
+    i = int(bad[0])
+    if not active[i]:
+        return f"{who} commanded {f[i]:.6g} N on removed cable {i}"
+    if not math.isfinite(f[i]):
+        return f"{who} commanded {f[i]} N on cable {i}"
+    return f"{who} commanded {f[i]:.6g} N on cable {i}, outside [{lo[i]:.6g}, {hi[i]:.6g}] N"
 
 
 def controller_step(
@@ -53,6 +106,8 @@ def controller_step(
         w = desired_wrench(robot, x, x_dot, x_goal, gains)
         return distributor.compute(AT, w), w
     except CdprError as err:
+        if not _finite(w, w):  # an absurd state (|v| ~ 1e155) overflows the wrench
+            w = np.zeros(robot.n)
         return safe_hold(distributor, w, str(err)), w
 
 

@@ -14,7 +14,9 @@ MODULES = [
     "cdpr_core.distribution",
     "cdpr_core.wrench",
     "cdpr_core.dynamics",  # moved from cdpr_sim_node: its 11 examples were never run
+    "cdpr_core.controller",
     "cdpr_ros_common.conditions",
+    "cdpr_force_node.health",
 ]
 
 
