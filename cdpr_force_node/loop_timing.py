@@ -75,3 +75,11 @@ class LoopStats:
         self.window_older = 0
         self.window_stale = 0
         self.max_state_age = 0.0
+        # The output guard (controller.guard_forces): cycles it replaced by the safe hold,
+        # in all and per window, and the cause of the last one. Per window: cycles whose
+        # wrench was not met, and the last such cycle's (result, w, intact cables).
+        self.guard_trips = 0
+        self.window_guard_trips = 0
+        self.guard_cause = ""
+        self.window_unmet = 0
+        self.unmet: tuple | None = None

@@ -27,7 +27,7 @@ from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
-from cdpr_core.controller import controller_step, safe_hold
+from cdpr_core.controller import controller_step, guard_forces, safe_hold
 from cdpr_core.distribution import ForceDistributor, Producer
 from cdpr_core.errors import CdprError
 from cdpr_core.robot import RobotModel, load_robot, resolve_robot_file
@@ -45,6 +45,7 @@ from cdpr_ros_common.ros_params import declare_params
 from cdpr_ros_common.rt_io import RtIo, RtIoError
 from cdpr_ros_common.stop_signals import StopSignals
 
+from .health import ERROR, WARN, control_health
 from .loop_timing import LoopStats, PhaseLock
 from .params import FORCE_PARAMS, ForceParams, check_values, make_distributor, robot_defaults
 
@@ -140,6 +141,9 @@ class ForceNode(Node):
         self._stale_cond = Condition("stale state, holding f_min", log)
         self._old_cond = Condition("old states dropped", log)
         self._lag_cond = Condition("states lag behind", log)
+        self._guard_cond = Condition("output guard tripped: safe hold", log, level="error")
+        self._error_cond = Condition("control degraded", log, level="error")
+        self._outside_cond = Condition("wrench not met", log)
 
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._post_set)
@@ -468,6 +472,15 @@ class ForceNode(Node):
                 self.robot, dist, state[0], state[1], params.goal_pose, params.gains
             )
             self._cache = (state, snap, res, w)
+        res, w, cause = guard_forces(res, w, dist)  # the last step before publishing
+        st = self._stats
+        if cause:
+            st.guard_trips += 1
+            st.window_guard_trips += 1
+            st.guard_cause = cause
+        if not res.wrench_met:
+            st.window_unmet += 1
+            st.unmet = (res, w, dist)
         compute = time.monotonic() - t0
         # A hold on a stale state answers no state: stamped 0, so no consumer (the sim's
         # content check, a drive) can take it for an answer to the last state it sent.
@@ -572,7 +585,7 @@ class ForceNode(Node):
         msg.wrench_met = bool(res.wrench_met)
         msg.desired_wrench = array.array("d", w.tobytes())
         msg.achieved_wrench = array.array("d", (w - res.residual).tobytes())
-        msg.residual_norm = float(math.sqrt(float(res.residual @ res.residual)))
+        msg.residual_norm = math.hypot(*res.residual)  # no overflow for a finite residual
         msg.compute_time = compute
         msg.cycle = self._stats.cycles
         msg.param_generation = snap.generation
@@ -613,16 +626,37 @@ class ForceNode(Node):
             f"a state was {st.max_state_age * 1e3:.1f} ms old when taken "
             f"(stale_timeout {timeout * 1e3:.0f} ms)",
         )
-        if self._stale:
-            status.level, status.message = DiagnosticStatus.WARN, "stale state: holding f_min"
-        elif old or lag:
-            status.level = DiagnosticStatus.WARN
+        # Every degraded state of the window, worst first: the level is the worst one's.
+        found: list[tuple[int, str]] = []
+        guard = self._guard_cond.update(
+            st.window_guard_trips > 0,
+            f"{st.window_guard_trips} of {st.window_cycles} cycles in {span:.1f} s, "
+            f"last: {st.guard_cause}",
+        )
+        if guard:
+            found.append((ERROR, f"output guard tripped: {self._guard_cond.detail}: safe hold"))
+        health = (0, "")
+        if st.unmet is not None and st.window_unmet:
+            res, w, dist = st.unmet
+            health = control_health(res, self.robot.n, int(dist.active.sum()), w)
+            share = f" ({st.window_unmet} of {st.window_cycles} cycles in {span:.1f} s)"
+            if health[0] and not (guard and health[1].startswith("output guard")):
+                found.append((health[0], health[1] + share))
+        self._error_cond.update(health[0] == ERROR and not self._stale, health[1])
+        self._outside_cond.update(health[0] == WARN and not self._stale, health[1])
+        if self._stale and not any("stale state" in m for _, m in found):
+            found.append((WARN, "stale state: holding f_min"))
+        if old or lag:
             conds = (self._old_cond, self._lag_cond)
-            status.message = "; ".join(c.detail for c in conds if c.active)
-        elif rate < 0.95 * target:
-            status.level, status.message = DiagnosticStatus.WARN, f"rate {rate:.0f} Hz < target"
+            found.append((WARN, "; ".join(c.detail for c in conds if c.active)))
+        if rate < 0.95 * target:
+            found.append((WARN, f"rate {rate:.0f} Hz < target"))
+        if found:
+            worst = max(level for level, _ in found)
+            status.level = bytes([worst])  # a byte field: DiagnosticStatus.WARN is b"\x01"
+            status.message = "; ".join(m for level, m in found if level == worst)
         else:
-            status.level, status.message = DiagnosticStatus.OK, "ok"
+            status.level, status.message = DiagnosticStatus.OK, "ok: wrench met"
         status.values = [
             KeyValue(key="rate_hz", value=f"{rate:.1f}"),
             KeyValue(key="target_rate_hz", value=f"{target:.1f}"),
@@ -643,6 +677,9 @@ class ForceNode(Node):
             KeyValue(key="stale_states", value=str(st.stale_states)),
             KeyValue(key="max_state_age_s", value=f"{st.max_state_age:.6f}"),
             KeyValue(key="broken_cables", value=str(sorted(self._broken))),
+            KeyValue(key="guard_trips", value=str(st.guard_trips)),
+            KeyValue(key="guard_cause", value=st.guard_cause),
+            KeyValue(key="unmet_cycles", value=str(st.window_unmet)),
         ]
         if st.c_wait:
             status.values += [
@@ -655,6 +692,8 @@ class ForceNode(Node):
         st.window_start, st.window_cycles, st.compute_sum, st.max_period = now, 0, 0.0, 0.0
         st.max_wake_late = st.max_gil_wait = st.max_state_age = 0.0
         st.window_older = st.window_stale = 0
+        st.window_guard_trips = st.window_unmet = 0
+        st.unmet = None
 
 
 def main(args: list[str] | None = None) -> int:

@@ -13,6 +13,7 @@ node stays on rclpy.
 from __future__ import annotations
 
 import ctypes
+import math
 import time
 from pathlib import Path
 from typing import Any
@@ -425,7 +426,7 @@ class RtIo(_Io):
         sp.method_name = name
         sp.method = int(res.producer)
         sp.wrench_met = bool(res.wrench_met)
-        sp.residual_norm = float(np.sqrt(res.residual @ res.residual))
+        sp.residual_norm = math.hypot(*res.residual)  # no overflow for a finite residual
         sp.compute_time = compute
         sp.cycle = cycle
         sp.generation = generation
