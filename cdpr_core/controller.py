@@ -9,6 +9,7 @@ test_compiled holds the two to each other).
 from __future__ import annotations
 
 import math
+from operator import le as _le
 
 import numpy as np
 from numpy.typing import NDArray
@@ -50,21 +51,22 @@ def guard_forces(
 
     # called from the 2 kHz tick
     """
-    f, lo, hi = res.forces, distributor.out_lo, distributor.out_hi
-    # NaN fails both comparisons, +-Inf one of them: two comparisons check it all
-    if f.shape == lo.shape and (f >= lo).all() and (f <= hi).all():
-        if _finite(w, res.residual):
+    # Plain Python on m <= 20 floats: ~1 us, a quarter of the same checks in numpy calls.
+    # NaN fails every comparison, +-Inf one of two: lo <= f <= hi checks it all.
+    f, (lo, hi) = res.forces.tolist(), distributor.out_bounds
+    if len(f) == len(lo) and all(map(_le, lo, f)) and all(map(_le, f, hi)):
+        if _all_finite(w) and _all_finite(res.residual):
             return res, w, ""
         cause = f"{res.producer.name.lower()} gave a non-finite wrench or residual"
     else:
-        cause = _force_fault(res, lo, hi, distributor.active)
-    w = w if w.shape == (distributor.n,) and _finite(w, w) else np.zeros(distributor.n)
+        cause = _force_fault(res, distributor.out_lo, distributor.out_hi, distributor.active)
+    w = w if w.shape == (distributor.n,) and _all_finite(w) else np.zeros(distributor.n)
     return safe_hold(distributor, w, f"output guard: {cause}"), w, cause
 
 
-def _finite(a: FloatArray, b: FloatArray) -> bool:
+def _all_finite(a: FloatArray) -> bool:
     # called from the 2 kHz tick (a sum would be cheaper, but may overflow and warn)
-    return bool(np.isfinite(a).all()) and bool(np.isfinite(b).all())
+    return all(map(math.isfinite, a.tolist()))
 
 
 def _force_fault(res: DistributionResult, lo: FloatArray, hi: FloatArray, active) -> str:
@@ -106,7 +108,7 @@ def controller_step(
         w = desired_wrench(robot, x, x_dot, x_goal, gains)
         return distributor.compute(AT, w), w
     except CdprError as err:
-        if not _finite(w, w):  # an absurd state (|v| ~ 1e155) overflows the wrench
+        if not _all_finite(w):  # an absurd state (|v| ~ 1e155) overflows the wrench
             w = np.zeros(robot.n)
         return safe_hold(distributor, w, str(err)), w
 

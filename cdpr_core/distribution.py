@@ -345,6 +345,7 @@ class ForceDistributor:
         # What may leave a node (controller.guard_forces): [f_min, f_max] intact, 0 N removed
         self.out_lo = np.where(self.active, self._lo, 0.0)
         self.out_hi = np.where(self.active, self._hi, 0.0)
+        self.out_bounds = (self.out_lo.tolist(), self.out_hi.tolist())  # the same, as lists
         self._FE = box_corners(self._lo_a, self._hi_a) if 0 < idx.size <= 20 else None
         # the numpy methods scale tol by the active cables' largest f_max
         self._f_tol_a = cfg.tol * float(self._hi_a.max()) if idx.size else 0.0
