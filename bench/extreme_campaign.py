@@ -72,6 +72,8 @@ def main(cases: int, seed: int) -> int:
                     method_bad += bad
                     out, w_out, cause = guard_forces(res, w, dist)
                     trips += bool(cause)
+                    if bad and method_bad <= 5:
+                        print(f"  {path.stem} {backend} {method} {res.status!r}: {cause}")
                     leaked += _bad(out.forces, dist) or not (
                         np.isfinite(w_out).all() and np.isfinite(out.residual).all()
                     )

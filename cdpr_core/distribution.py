@@ -342,6 +342,7 @@ class ForceDistributor:
         self._idx = idx
         self._all_active = idx.size == self.m
         self._lo_a, self._hi_a = self._lo[idx], self._hi[idx]
+        self._f_mag_a = np.maximum(np.abs(self._lo_a), np.abs(self._hi_a))
         # What may leave a node (controller.guard_forces): [f_min, f_max] intact, 0 N removed
         self.out_lo = np.where(self.active, self._lo, 0.0)
         self.out_hi = np.where(self.active, self._hi, 0.0)
@@ -518,6 +519,8 @@ class ForceDistributor:
 
     def _feasible(self, A: FloatArray, w: FloatArray, fac: GramFactor) -> FloatArray | None:
         # called from the 2 kHz tick
+        if not _within_reach(A, w, self._f_mag_a, self._f_tol_a):
+            return None  # no force in the box makes w (and f0 = -A^+T w could overflow)
         if self.config.feasible_method is FeasibleMethod.PUNCTURE:
             return puncture_from_factor(A, w, self._lo_a, self._hi_a, fac, self.config.tol)
         return _cf.improved_closed_form(A, w, self._lo_a, self._hi_a, fac, self.config.tol)
@@ -543,6 +546,17 @@ _KERNEL_MODE = {
     Method.AUTO_QP: _compiled.KernelMode.FEASIBLE,
     Method.NEAREST_CORNER: _compiled.KernelMode.NEAREST_CORNER,
 }
+
+
+def _within_reach(A: FloatArray, w: FloatArray, f_mag: FloatArray, f_tol: float) -> bool:
+    """|w_r| <= sum_c |A_rc| max(|f_min,c|, |f_max,c|) for every row r: a necessary condition
+    for A^T f = -w with f in the box. A wrench beyond it is outside the WFW; the feasible
+    methods are not even tried (on a wrench near 1e308 their f0 = -A^+T w overflowed).
+
+    # called from the 2 kHz tick
+    """
+    reach = np.abs(A) @ f_mag
+    return bool(np.all(np.abs(w) <= reach * (1.0 + 1e-9) + f_tol))
 
 
 def _finite(AT: FloatArray, w: FloatArray) -> bool:

@@ -193,7 +193,7 @@ def test_nearest_corner_of_a_huge_wrench_is_the_box_centre(backend, dof, big):
 
 # ---- the property test through controller_step -------------------------------------------
 
-magnitudes = st.floats(-300.0, 300.0).map(lambda e: 10.0**e)
+magnitudes = st.floats(-300.0, 308.2).map(lambda e: 10.0**e)  # up to 1.6e308
 extreme = st.tuples(st.sampled_from([-1.0, 1.0]), magnitudes, st.booleans()).map(
     lambda t: t[0] * t[1] if t[2] else t[0] * t[1] * 1e-3
 )
@@ -238,6 +238,22 @@ def test_extreme_wrenches_never_yield_bad_forces(backend, robot_name, data):
     x = _centre(robot)
     w = np.array(data.draw(st.lists(extreme, min_size=robot.n, max_size=robot.n), label="w"))
     res = dist.compute(structure_matrix(robot, x), w)
+    _invariant(res.forces, dist.active, dist.f_min, dist.f_max)
+    assert guard_forces(res, w, dist)[2] == ""
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("feasible", ["puncture", "improved_closed_form"])
+def test_a_wrench_near_the_float_limit_is_not_tried_by_the_feasible_methods(backend, feasible):
+    """Found by bench/extreme_campaign.py: f0 = -A^+T w overflowed, the puncture method
+    returned NaN on every cable, labelled puncture (the guard caught it)."""
+    robot = ROBOTS["ipanema1"]
+    cfg = DistributorConfig(backend=backend, feasible_method=feasible)
+    dist = ForceDistributor(robot.n, robot.f_min, robot.f_max, cfg)
+    AT = structure_matrix(robot, _centre(robot))
+    w = np.array([-2.8e-218, -6.6e-276, 2.3e-30, 8.5254799393255598e307, -4.5e105, -6.6e70])
+    res = dist.compute(AT, w)
+    assert res.producer is Producer.NEAREST_CORNER and not res.wrench_met
     _invariant(res.forces, dist.active, dist.f_min, dist.f_max)
     assert guard_forces(res, w, dist)[2] == ""
 

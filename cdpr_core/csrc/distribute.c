@@ -473,7 +473,19 @@ int cdpr_run(cdpr_problem_t *P, int mode) {
     gram_factor(n, m, A, P->rank_tol, &g);
     P->rank = g.rank;
     int producer = -1;
-    if (mode != MODE_NC) {
+    /* |w_r| <= sum_c |A_rc| max(|lo_c|, |hi_c|) is necessary for A^T f = -w in the box
+     * (distribution._within_reach): beyond it the feasible methods are not tried (on a
+     * wrench near 1e308 their f0 = -A^+T w overflowed to NaN forces). */
+    int reachable = 1;
+    for (int r = 0; r < n; ++r) {
+        double reach = 0.0;
+        for (int c = 0; c < m; ++c) {
+            double mag = fabs(P->lo[c]) > fabs(P->hi[c]) ? fabs(P->lo[c]) : fabs(P->hi[c]);
+            reach += fabs(A[r * m + c]) * mag;
+        }
+        if (!(fabs(P->w[r]) <= reach * (1.0 + 1e-9) + P->f_tol)) reachable = 0;
+    }
+    if (mode != MODE_NC && reachable) {
         int icf = P->feasible_method == FEAS_ICF;
         int found = icf ? improved_closed_form(n, m, A, P->w, P->lo, P->hi, &g, P->f_tol, f)
                         : puncture(n, m, A, P->w, P->lo, P->hi, &g, P->f_tol, f);
