@@ -357,6 +357,7 @@ def _node_case(ros_domain, rt_io, backend, state, broken=(), method="auto"):
         node._publish_diagnostics()
         return node, sent, diags[-1].status[0]
     finally:
+        node.stop()  # frees the compiled I/O and its publisher thread first, as main() does
         node.destroy_node()
         rclpy.try_shutdown()
 
