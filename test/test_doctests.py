@@ -18,7 +18,9 @@ MODULES = [
     "cdpr_core.forward_kinematics",
     "cdpr_core.break_detector",
     "cdpr_core.compiled",
+    "cdpr_core.controller",
     "cdpr_ros_common.conditions",
+    "cdpr_force_node.health",
 ]
 
 
