@@ -19,10 +19,12 @@ from numpy.typing import ArrayLike, NDArray
 from . import closed_form as _cf
 from . import compiled as _compiled
 from .errors import InputError, SolverError
+from .feasibility import feasible_vertex
 from .nearest_corner import blend_corners, box_corners, corner_distances_sq, corner_weights
-from .puncture import puncture_from_factor
+from .puncture import puncture_from_factor, puncture_parameter
 from .slack_qp import SlackQP
-from .solution_space import GramFactor, gram_factor
+from .solution_space import GramFactor, gram_factor, min_norm_forces
+from .transfer import ForceRateLimiter
 
 __all__ = [
     "Backend",
@@ -74,6 +76,7 @@ class Producer(IntEnum):
     NEAREST_CORNER = 2
     SLACK_QP = 3
     SAFE_HOLD = 4
+    FEASIBILITY_LP = 5  # the exact feasibility test found what the feasible method missed
 
 
 @dataclass(frozen=True)
@@ -87,6 +90,14 @@ class DistributorConfig:
     d_tol : a corner closer than d_tol * max f_max to S counts as lying on S.
     backend : Backend; the compiled kernel covers AUTO, NEAREST_CORNER and the feasible
         stage of AUTO_QP for n <= 6 and m <= 20 active cables.
+    exact_fallback : when the feasible method finds nothing (AUTO, AUTO_QP), an exact LP
+        feasibility test (cdpr_core.feasibility) decides before the outside method runs;
+        a feasible wrench then gets Producer.FEASIBILITY_LP forces (puncture towards the
+        LP's vertex).
+    max_force_rate : force-rate limit [N/s] applied after the method on every intact
+        cable (cdpr_core.transfer); 0 disables it. A broken cable goes to 0 N at once.
+    period : the time between two compute calls [s] (the rate limit's step is
+        max_force_rate * period).
     """
 
     method: Method = Method.AUTO
@@ -98,6 +109,9 @@ class DistributorConfig:
     tol: float = 1e-9
     d_tol: float = 1e-12
     backend: Backend = Backend.AUTO
+    exact_fallback: bool = True
+    max_force_rate: float = 0.0
+    period: float = 5e-4
 
 
 @dataclass(slots=True)
@@ -295,6 +309,12 @@ class ForceDistributor:
         _weights(config.D2, self.m, "D2")
         if config.f_target is not None:
             _vector(config.f_target, self.m, "f_target")
+        rate, period = config.max_force_rate, config.period
+        if not (math.isfinite(rate) and rate >= 0 and math.isfinite(period) and period > 0):
+            raise InputError(
+                f"max_force_rate must be >= 0 N/s and period > 0 s, got {rate!r}, {period!r}"
+            )
+        self._limiter = ForceRateLimiter(rate * period) if rate > 0 else None
         self.config = replace(
             config,
             method=Method(config.method),
@@ -385,10 +405,38 @@ class ForceDistributor:
     # ---- the real-time path ---------------------------------------------------------------
     def compute(self, AT: FloatArray, w: FloatArray) -> DistributionResult:
         """Distribute the wrench w over the active cables; A^T is n x m (all cables).
+        With max_force_rate > 0 the forces are rate-limited against the previous call's.
 
         # called from the 2 kHz tick
         """
         AT, w = self._checked(AT, w)
+        res = self._compute(AT, w)
+        return res if self._limiter is None else self._limited(res, AT, w)
+
+    def reset_rate_limit(self) -> None:
+        """Forget the previous forces: the next call is not rate-limited."""
+        if self._limiter is not None:
+            self._limiter.reset()
+
+    def _limited(
+        self, res: DistributionResult, AT: FloatArray, w: FloatArray
+    ) -> DistributionResult:
+        """The rate limit on a result: forces, residual, wrench_met and status follow.
+
+        # called from the 2 kHz tick
+        """
+        f = self._limiter.apply(res.forces, self.active, self._lo, self._hi)
+        change = float(np.abs(f - res.forces).max()) if f.size else 0.0
+        if change > 0.0:
+            res.forces = f
+            res.residual = AT @ f + w
+            res.wrench_met = res.wrench_met and change <= self._f_tol_a
+            res.status = f"{res.status}, rate limited"
+            res.extra["rate_limited"] = change
+        return res
+
+    def _compute(self, AT: FloatArray, w: FloatArray) -> DistributionResult:
+        # called from the 2 kHz tick
         if self._idx.size == 0:  # every cable broken: nothing to command
             return DistributionResult(
                 np.zeros(self.m), Producer.SAFE_HOLD, False, w.copy(), "no cables"
@@ -399,9 +447,14 @@ class ForceDistributor:
         A = AT if self._all_active else AT[:, self._idx]
         fac = gram_factor(A)
         cfg = self.config
-        f = self._feasible(A, w, fac) if cfg.method in (Method.AUTO, Method.AUTO_QP) else None
+        producer = self._feasible_producer
+        f = None
+        if cfg.method in (Method.AUTO, Method.AUTO_QP):
+            f = self._feasible(A, w, fac)
+            if f is None:
+                f, producer = self._exact(A, w, fac), Producer.FEASIBILITY_LP
         if f is not None:
-            producer, met, status = self._feasible_producer, True, "ok"
+            met, status = True, "ok"
         else:
             met = False
             f, producer, status = self._outside(A, w, fac, self._infeasible_status(fac.rank))
@@ -423,7 +476,9 @@ class ForceDistributor:
         """
         if self._kernel is None:
             raise InputError("compute_loaded needs the compiled backend")
-        return self._run_compiled()
+        res = self._run_compiled()
+        k = self._kernel
+        return res if self._limiter is None else self._limited(res, k.AT, k.w)
 
     def _compute_compiled(self, AT: FloatArray, w: FloatArray) -> DistributionResult:
         # called from the 2 kHz tick
@@ -432,12 +487,19 @@ class ForceDistributor:
 
     def _run_compiled(self) -> DistributionResult:
         """The compiled kernel's cycle on its loaded buffers; AUTO_QP's infeasible case goes
-        on to the QP in numpy.
+        on to the QP in numpy. When the feasible method found nothing, the exact
+        feasibility test (numpy) decides first.
 
         # called from the 2 kHz tick
         """
         k = self._kernel
         code = k.run_loaded(self._kernel_mode)
+        if (code == Producer.NEAREST_CORNER and self._kernel_mode is _compiled.KernelMode.AUTO) or (
+            code == _compiled.NOT_FOUND
+        ):
+            found = self._exact_compiled(k)
+            if found is not None:
+                return found
         if code >= 0:
             producer, rank = _PRODUCERS[code], k.rank
             met = producer is not Producer.NEAREST_CORNER
@@ -455,6 +517,38 @@ class ForceDistributor:
         forces = np.zeros(self.m)
         forces[self._idx] = f
         return DistributionResult(forces, producer, False, A @ f + w, status, k.rank)
+
+    def _exact_compiled(self, k: _compiled.CompiledKernel) -> DistributionResult | None:
+        """The exact fallback on the kernel's buffers (None: infeasible, or not asked for).
+
+        # called from the 2 kHz tick, when the feasible method found nothing
+        """
+        if not self.config.exact_fallback or k.rank < self.n:
+            return None
+        A = k.AT.copy() if self._all_active else k.AT[:, self._idx]
+        w = k.w.copy()
+        f = self._exact(A, w, gram_factor(A))
+        if f is None:
+            return None
+        forces = np.zeros(self.m)
+        forces[self._idx] = f
+        return DistributionResult(forces, Producer.FEASIBILITY_LP, True, A @ f + w, "ok", k.rank)
+
+    def _exact(self, A: FloatArray, w: FloatArray, fac: GramFactor) -> FloatArray | None:
+        """The exact feasibility test: None when the wrench is infeasible; else the point
+        where the segment from f0 (eq. 5) to the LP's vertex enters the box (the puncture
+        construction with an exact inner point).
+
+        # called from the 2 kHz tick, when the feasible method found nothing
+        """
+        if not self.config.exact_fallback or fac.rank < self.n:
+            return None
+        lo, hi = self._lo_a, self._hi_a
+        v = feasible_vertex(A, w, lo, hi, self.config.tol)
+        if v is None:
+            return None
+        f0 = min_norm_forces(A, w, fac)
+        return (f0 + puncture_parameter(f0, v, lo, hi) * (v - f0)).clip(lo, hi)
 
     def _checked(self, AT: ArrayLike, w: ArrayLike) -> tuple[FloatArray, FloatArray]:
         # called from the 2 kHz tick

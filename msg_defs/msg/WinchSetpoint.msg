@@ -11,6 +11,7 @@ uint8 METHOD_IMPROVED_CLOSED_FORM=1
 uint8 METHOD_NEAREST_CORNER=2
 uint8 METHOD_SLACK_QP=3
 uint8 METHOD_SAFE_HOLD=4        # stale state or singular pose: minimum tensions held
+uint8 METHOD_FEASIBILITY_LP=5   # the exact LP feasibility test found what the feasible method missed
 uint8 method                    # which method produced the forces [-]
 string method_name              # the same as text [-]
 

@@ -1,0 +1,218 @@
+"""Issue #16: the exact feasibility fallback (cdpr_core.feasibility) and the force-rate
+limit (cdpr_core.transfer), against an LP (HiGHS) and a brute-force reference.
+
+The near-boundary cases are built with an exact LP margin: the largest t with A^T f = -w,
+lo + t <= f <= hi - t is t*; shrinking the box by c on both sides lowers it to t* - c, so
+c = t* - delta gives a problem whose margin is delta (feasible for delta > 0).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from references import lp_margin
+from strategies import make_problem, problems
+
+from cdpr_core.distribution import (
+    Backend,
+    DistributorConfig,
+    ForceDistributor,
+    Producer,
+)
+from cdpr_core.feasibility import feasible_vertex
+from cdpr_core.transfer import ForceRateLimiter
+
+SHAPES = [(n, n + r) for n in (2, 3, 6) for r in (1, 2, 3, 4)]
+BACKENDS = [Backend.NUMPY, Backend.COMPILED]
+
+
+def _at_margin(pr, delta: float):
+    """(lo, hi) of pr shifted so that the LP margin is exactly delta [N], or None."""
+    t = lp_margin(pr.AT, pr.w, pr.lo, pr.hi)
+    if not np.isfinite(t):
+        return None
+    c = t - delta
+    lo, hi = pr.lo + c, pr.hi - c
+    if np.any(hi - lo < 1.0):
+        return None
+    return lo, hi
+
+
+def _assert_feasible_forces(AT, w, f, lo, hi):
+    assert np.all(f >= lo) and np.all(f <= hi)
+    scale = np.linalg.norm(w) + np.linalg.norm(AT, 2) * np.linalg.norm(f)
+    assert np.linalg.norm(AT @ f + w) <= 1e-9 * scale
+
+
+# ---- the LP itself ------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("n,m", SHAPES)
+@pytest.mark.parametrize("delta", [1e-3, -1e-3, 1.0, -1.0])
+def test_feasible_vertex_decides_like_the_lp_at_the_boundary(n, m, delta):
+    for seed in range(12):
+        pr = make_problem(1000 * n + 10 * m + seed, n, m, spread=0.3)
+        box = _at_margin(pr, delta)
+        if box is None:
+            continue
+        lo, hi = box
+        f = feasible_vertex(pr.AT, pr.w, lo, hi)
+        if delta > 0:
+            assert f is not None, f"seed {seed}: LP margin {delta} N, but no vertex"
+            _assert_feasible_forces(pr.AT, pr.w, f, lo, hi)
+        else:
+            assert f is None, f"seed {seed}: LP margin {delta} N, but a vertex {f}"
+
+
+@settings(max_examples=150, deadline=None)
+@given(pr=problems(r_min=0, r_max=6))
+def test_feasible_vertex_agrees_with_the_lp(pr):
+    t = lp_margin(pr.AT, pr.w, pr.lo, pr.hi)
+    f = feasible_vertex(pr.AT, pr.w, pr.lo, pr.hi)
+    if abs(t) <= 1e-6 * float(pr.hi.max()):
+        return  # too close to call
+    assert (f is not None) == (t > 0), t
+    if f is not None:
+        _assert_feasible_forces(pr.AT, pr.w, f, pr.lo, pr.hi)
+
+
+# ---- the distributor: no missed feasible wrench -------------------------------------------
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+@pytest.mark.parametrize("n,m", SHAPES)
+def test_auto_misses_no_feasible_wrench_near_the_boundary(backend, n, m):
+    """Without the fallback the improved closed form misses some of these (r >= 2)."""
+    for seed in range(10):
+        pr = make_problem(7000 + 100 * n + m * 7 + seed, n, m, spread=0.3)
+        for delta in (1e-3, 0.05, -1e-3):
+            box = _at_margin(pr, delta)
+            if box is None:
+                continue
+            lo, hi = box
+            d = ForceDistributor(n, lo, hi, DistributorConfig(backend=backend))
+            res = d.compute(pr.AT, pr.w)
+            if delta > 0:
+                assert res.wrench_met, f"seed {seed}: margin {delta} N, got {res.producer.name}"
+                _assert_feasible_forces(pr.AT, pr.w, res.forces, lo, hi)
+            else:
+                assert not res.wrench_met and res.producer is Producer.NEAREST_CORNER
+
+
+def test_the_fallback_finds_what_puncture_misses():
+    """Misses exist (the test above exercises the fallback) and the fallback closes them."""
+    missed = found = 0
+    for seed in range(300):
+        n = (2, 3, 6)[seed % 3]
+        m = n + 2 + seed % 3
+        pr = make_problem(90000 + seed, n, m, spread=0.3)
+        box = _at_margin(pr, 1e-3)
+        if box is None:
+            continue
+        lo, hi = box
+        off = ForceDistributor(n, lo, hi, DistributorConfig(exact_fallback=False))
+        if off.compute(pr.AT, pr.w).wrench_met:
+            continue
+        missed += 1
+        for backend in BACKENDS:
+            cfg = DistributorConfig(backend=backend)
+            res = ForceDistributor(n, lo, hi, cfg).compute(pr.AT, pr.w)
+            assert res.producer is Producer.FEASIBILITY_LP and res.wrench_met
+            _assert_feasible_forces(pr.AT, pr.w, res.forces, lo, hi)
+        found += 1
+    assert missed >= 3, "no case where puncture misses: the test does not test the fallback"
+    assert found == missed
+
+
+def test_fallback_after_a_break_reports_zero_on_the_broken_cable():
+    """A case puncture misses on the 5 cables left of 6: the fallback solves it there."""
+    keep = np.arange(6) != 3
+    tried = 0
+    for seed in range(400):
+        pr = make_problem(5000 + seed, 3, 6, spread=0.3)
+        box = _at_margin(type(pr)(pr.AT[:, keep], pr.w, pr.lo[keep], pr.hi[keep]), 1e-3)
+        if box is None:
+            continue
+        lo, hi = pr.lo.copy(), pr.hi.copy()
+        lo[keep], hi[keep] = box
+        off = ForceDistributor(3, lo, hi, DistributorConfig(exact_fallback=False))
+        off.remove_cable(3)
+        if off.compute(pr.AT, pr.w).wrench_met:
+            continue
+        for backend in BACKENDS:
+            d = ForceDistributor(3, lo, hi, DistributorConfig(backend=backend))
+            d.remove_cable(3)
+            res = d.compute(pr.AT, pr.w)
+            assert res.producer is Producer.FEASIBILITY_LP and res.wrench_met
+            assert res.forces[3] == 0.0
+            _assert_feasible_forces(pr.AT[:, keep], pr.w, res.forces[keep], lo[keep], hi[keep])
+        tried += 1
+        if tried == 3:
+            return
+    pytest.fail(f"only {tried} missed cases found")
+
+
+# ---- the force-rate limit -----------------------------------------------------------------
+
+
+def test_rate_limiter_against_a_scalar_reference():
+    rng = np.random.default_rng(3)
+    lo, hi = np.full(4, 5.0), np.full(4, 150.0)
+    on = np.ones(4, dtype=bool)
+    lim = ForceRateLimiter(2.0)
+    prev, target = None, np.zeros(4)
+    for k in range(200):
+        if k % 20 == 0:
+            target = rng.uniform(5.0, 150.0, 4)
+        if k == 120:
+            on[2] = False
+        raw = np.where(on, target, 0.0)
+        out = lim.apply(raw, on, lo, hi)
+        for i in range(4):  # one cable at a time, by hand
+            if prev is None:
+                want = raw[i]
+            elif not on[i]:
+                want = 0.0
+            else:
+                want = min(max(raw[i], prev[i] - 2.0), prev[i] + 2.0)
+                want = min(max(want, 5.0), 150.0)
+            assert out[i] == pytest.approx(want, abs=1e-12)
+        prev = out
+
+
+def test_rate_limiter_stays_in_the_box_when_the_limits_move():
+    lim = ForceRateLimiter(1.0)
+    on = np.ones(2, dtype=bool)
+    lim.apply(np.array([100.0, 100.0]), on, np.full(2, 5.0), np.full(2, 150.0))
+    out = lim.apply(np.array([20.0, 20.0]), on, np.full(2, 5.0), np.full(2, 50.0))
+    assert np.all(out == 50.0)  # the box wins over the rate
+
+
+@pytest.mark.parametrize("backend", BACKENDS)
+def test_distributor_rate_limit_bounds_the_step_and_recomputes_the_residual(backend):
+    rate, period = 1000.0, 1e-3
+    cfg = DistributorConfig(backend=backend, max_force_rate=rate, period=period)
+    pr = make_problem(11, 3, 6, spread=0.6)
+    d = ForceDistributor(3, pr.lo, pr.hi, cfg)
+    free = ForceDistributor(3, pr.lo, pr.hi, DistributorConfig(backend=backend))
+    rng = np.random.default_rng(5)
+    prev = None
+    for k in range(60):
+        w = pr.w * (1.0 + 0.5 * np.sin(0.3 * k)) + rng.normal(0, 20.0, 3) * (k % 7 == 0)
+        if k == 40:
+            d.remove_cable(1)
+            free.remove_cable(1)
+        res = d.compute(pr.AT, w)
+        raw = free.compute(pr.AT, w)
+        assert np.all(res.forces >= np.where(d.active, pr.lo, 0.0))
+        assert np.all(res.forces <= pr.hi)
+        np.testing.assert_allclose(res.residual, pr.AT @ res.forces + w, atol=1e-9)
+        if prev is not None:
+            step = np.abs(res.forces - prev)[d.active]
+            assert step.max() <= rate * period * (1 + 1e-12)
+            if k == 40:
+                assert res.forces[1] == 0.0  # the broken cable drops at once
+        if np.abs(res.forces - raw.forces).max() > 1e-9:
+            assert not res.wrench_met and "rate limited" in res.status
+        prev = res.forces
