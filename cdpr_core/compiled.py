@@ -67,6 +67,7 @@ class _Problem(ctypes.Structure):
         ("f_out", _vp),
         ("res_out", _vp),
         ("rank", ctypes.c_int),
+        ("exact", ctypes.c_int),
     ]
 
 
@@ -135,6 +136,7 @@ class CompiledKernel:
     p : nearest-corner exponent (eq. 12).
     f_tol : feasibility tolerance [N]; d_tol_sq : on-S distance threshold [N^2].
     rank_tol : relative singular-value threshold of the rank test (solution_space).
+    exact : when the feasible method misses, the exact LP fallback decides (feasibility.py).
     """
 
     def __init__(
@@ -149,6 +151,7 @@ class CompiledKernel:
         f_tol: float,
         d_tol_sq: float,
         rank_tol: float = 1e-6,
+        exact: bool = False,
     ) -> None:
         lib, why = load()
         if lib is None:
@@ -169,6 +172,7 @@ class CompiledKernel:
             float(p), float(f_tol), float(d_tol_sq), float(rank_tol),
             *(a.ctypes.data for a in (self._d2, self.forces, self.residual)),
         )  # fmt: skip
+        self._problem.exact = int(bool(exact))
         self._ref = ctypes.addressof(self._problem)
         self._fn = lib.cdpr_run
         self.addresses = (self.AT.ctypes.data, self.w.ctypes.data)  # for CompiledController

@@ -394,8 +394,9 @@ class ForceDistributor:
         self.backend_note = "compiled"
         icf = cfg.feasible_method is FeasibleMethod.IMPROVED_CLOSED_FORM
         return _compiled.CompiledKernel(
-            self.n, self.m, idx, self._lo_a, self._hi_a, icf, cfg.p, self._f_tol_a, self._d_tol_sq
-        )
+            self.n, self.m, idx, self._lo_a, self._hi_a, icf, cfg.p, self._f_tol_a,
+            self._d_tol_sq, exact=cfg.exact_fallback,
+        )  # fmt: skip
 
     @property
     def backend(self) -> Backend:
@@ -487,19 +488,12 @@ class ForceDistributor:
 
     def _run_compiled(self) -> DistributionResult:
         """The compiled kernel's cycle on its loaded buffers; AUTO_QP's infeasible case goes
-        on to the QP in numpy. When the feasible method found nothing, the exact
-        feasibility test (numpy) decides first.
+        on to the QP in numpy (the kernel ran the exact fallback already).
 
         # called from the 2 kHz tick
         """
         k = self._kernel
         code = k.run_loaded(self._kernel_mode)
-        if (code == Producer.NEAREST_CORNER and self._kernel_mode is _compiled.KernelMode.AUTO) or (
-            code == _compiled.NOT_FOUND
-        ):
-            found = self._exact_compiled(k)
-            if found is not None:
-                return found
         if code >= 0:
             producer, rank = _PRODUCERS[code], k.rank
             met = producer is not Producer.NEAREST_CORNER
@@ -518,22 +512,6 @@ class ForceDistributor:
         forces[self._idx] = f
         return DistributionResult(forces, producer, False, A @ f + w, status, k.rank)
 
-    def _exact_compiled(self, k: _compiled.CompiledKernel) -> DistributionResult | None:
-        """The exact fallback on the kernel's buffers (None: infeasible, or not asked for).
-
-        # called from the 2 kHz tick, when the feasible method found nothing
-        """
-        if not self.config.exact_fallback or k.rank < self.n:
-            return None
-        A = k.AT.copy() if self._all_active else k.AT[:, self._idx]
-        w = k.w.copy()
-        f = self._exact(A, w, gram_factor(A))
-        if f is None:
-            return None
-        forces = np.zeros(self.m)
-        forces[self._idx] = f
-        return DistributionResult(forces, Producer.FEASIBILITY_LP, True, A @ f + w, "ok", k.rank)
-
     def _exact(self, A: FloatArray, w: FloatArray, fac: GramFactor) -> FloatArray | None:
         """The exact feasibility test: None when the wrench is infeasible; else the point
         where the segment from f0 (eq. 5) to the LP's vertex enters the box (the puncture
@@ -541,7 +519,9 @@ class ForceDistributor:
 
         # called from the 2 kHz tick, when the feasible method found nothing
         """
-        if not self.config.exact_fallback or fac.rank < self.n:
+        r = A.shape[1] - self.n  # misses need r >= 2 (r = 1 with the improved closed form)
+        icf = self.config.feasible_method is FeasibleMethod.IMPROVED_CLOSED_FORM
+        if not self.config.exact_fallback or fac.rank < self.n or r < (1 if icf else 2):
             return None
         lo, hi = self._lo_a, self._hi_a
         v = feasible_vertex(A, w, lo, hi, self.config.tol)

@@ -11,8 +11,9 @@ f_min, and one artificial a_k >= 0 per (sign-normalised) row,
 the wrench is feasible iff the minimum is 0 (within tol). Nonbasic variables sit at either
 bound (the bounded-variable simplex, Dantzig 1955), so the tableau has only n rows and m + n
 columns; Bland's rule (smallest index enters and leaves) excludes cycling, so it ends in
-finitely many pivots. The basic forces are recomputed from the original A^T at the end with
-a pivoted LU solve (np.linalg.solve), so the tableau's rounding does not reach A^T f + w.
+finitely many pivots. The basic forces are recomputed at the end from the original
+columns with a pivoted LU solve of the basis matrix (np.linalg.solve), so the tableau's
+rounding does not reach A^T f + w.
 """
 
 from __future__ import annotations
@@ -108,32 +109,14 @@ def feasible_vertex(
         T[others] -= np.outer(T[others, j], T[leave])
         basis[leave] = j
         xB[leave] = entering_value
-    return _refined(AT, w, f_min, f_max, u, basis, at_upper, m, f_tol)
-
-
-def _refined(
-    AT: FloatArray,
-    w: FloatArray,
-    f_min: FloatArray,
-    f_max: FloatArray,
-    u: FloatArray,
-    basis: NDArray[np.intp],
-    at_upper: NDArray[np.bool_],
-    m: int,
-    f_tol: float,
-) -> FloatArray | None:
-    """The vertex of the final basis from the original data, or None if it is infeasible."""
-    x = np.where(at_upper[:m], u, 0.0)
-    basic = basis[basis < m]
-    f = f_min + x
-    if basic.size:
-        free_rhs = -w - AT @ np.where(np.isin(np.arange(m), basic), 0.0, f)
-        sol, *_ = np.linalg.lstsq(AT[:, basic], free_rhs, rcond=None)
-        f[basic] = sol
-    resid = AT @ f + w
-    norms = np.sqrt(np.einsum("ij,ij->i", AT, AT))
-    norms[norms <= 1e-300] = 1.0
-    if np.abs(resid / norms).sum() > f_tol:
+    # the vertex of the final basis, re-solved on the original (scaled) columns
+    T0 = np.hstack([A, np.eye(k)])
+    x = np.where(at_upper, ub, 0.0)
+    x[basis] = 0.0
+    x[basis] = np.linalg.solve(T0[:, basis], b - T0 @ x)
+    f = f_min + x[:m]
+    resid = (AT @ f + w)[rows] / norms[rows]
+    if np.abs(resid).sum() > f_tol:
         return None
     if np.any(f < f_min - f_tol) or np.any(f > f_max + f_tol):
         return None

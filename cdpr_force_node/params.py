@@ -20,6 +20,7 @@ from cdpr_core.distribution import (
 )
 from cdpr_core.errors import CdprError
 from cdpr_core.robot import RobotModel
+from cdpr_core.transfer import MAX_FORCE_RATE
 from cdpr_core.wrench import FieldGains
 from cdpr_ros_common.ros_params import check_value
 
@@ -74,6 +75,10 @@ class ForceParams:
                 D1=float(v["qp_D1"]),
                 D2=float(v["qp_D2"]),
                 backend=Backend(v["backend"]),
+                # absent in sets recorded before issue #16: what the node did then
+                exact_fallback=bool(v.get("exact_fallback", False)),
+                max_force_rate=float(v.get("max_force_rate", 0.0)),
+                period=1.0 / float(v["control_rate"]),
             ),
             f_min=float(v["f_min"]),
             f_max=float(v["f_max"]),
@@ -155,6 +160,13 @@ def _spec():  # built lazily so the maths package does not import rclpy at impor
           "always", choices=METHODS),
         S("feasible_method", "string", "puncture", "feasibility check and feasible solution "
           "used by auto/auto_qp", choices=FEASIBLE_METHODS),
+        S("exact_fallback", "bool", True, "when the feasible method finds nothing, an exact "
+          "LP feasibility test decides before the outside method runs (a feasible wrench "
+          "then gets method feasibility_lp)"),
+        S("max_force_rate", "double", MAX_FORCE_RATE, "force-rate limit on every intact "
+          "cable after the method, per computed setpoint (step = max_force_rate / "
+          "control_rate), always inside [f_min, f_max]; a broken cable goes to 0 at once; "
+          "0: off", unit="N/s", low=0.0, high=1.0e9),
         S("backend", "string", "auto", "who computes the distribution: 'compiled' (the C "
           "kernel, csrc/distribute.c), 'numpy' (the reference modules), 'auto' (compiled when "
           "built and the robot fits: n <= 6, m <= 20)", choices=BACKENDS),

@@ -115,11 +115,15 @@ def test_the_fallback_finds_what_puncture_misses():
         if off.compute(pr.AT, pr.w).wrench_met:
             continue
         missed += 1
+        got = []
         for backend in BACKENDS:
             cfg = DistributorConfig(backend=backend)
             res = ForceDistributor(n, lo, hi, cfg).compute(pr.AT, pr.w)
             assert res.producer is Producer.FEASIBILITY_LP and res.wrench_met
             _assert_feasible_forces(pr.AT, pr.w, res.forces, lo, hi)
+            got.append(res.forces)
+        # the C twin (csrc/distribute.c feasible_vertex) takes the same pivots
+        np.testing.assert_allclose(got[1], got[0], atol=1e-7 * float(hi.max()))
         found += 1
     assert missed >= 3, "no case where puncture misses: the test does not test the fallback"
     assert found == missed

@@ -17,7 +17,7 @@
 #define MAXN 6
 #define MAXM 20 /* 2^m corners; also bounds every stack array below */
 
-enum { PRODUCER_PUNCTURE = 0, PRODUCER_ICF = 1, PRODUCER_NC = 2 };
+enum { PRODUCER_PUNCTURE = 0, PRODUCER_ICF = 1, PRODUCER_NC = 2, PRODUCER_LP = 5 };
 enum { MODE_AUTO = 0, MODE_NC = 1, MODE_FEASIBLE = 2 };
 enum { FEAS_PUNCTURE = 0, FEAS_ICF = 1 };
 enum { NOT_FOUND = -1, BAD_VALUES = -2, BAD_SIZES = -3 };
@@ -311,6 +311,153 @@ static int puncture(int n, int m, const double *A, const double *w, const double
     return 1;
 }
 
+/* feasibility.feasible_vertex: phase 1 of the bounded-variable simplex (Bland's rule) on
+ * x = f - lo in [0, u], unit-norm sign-normalised rows, one artificial per row; the final
+ * basis is re-solved on the original columns (Gauss, partial pivoting). Returns 1 and a
+ * vertex v of {A^T f = -w, lo <= f <= hi}, or 0 when that set is empty. Needs rank n. */
+#define LPC (MAXM + MAXN)
+static int feasible_vertex(int n, int m, const double *A, const double *w, const double *lo,
+                           const double *hi, double f_tol, double *v) {
+    const int k = n, nc = m + n;
+    double T[MAXN][LPC], T0[MAXN][LPC], ub[LPC], cost[LPC], b[MAXN], xB[MAXN], nrm[MAXN];
+    int basis[MAXN], at_upper[LPC], out[LPC], is_basic[LPC];
+    for (int r = 0; r < n; ++r) {
+        double s2 = 0.0, br = -w[r];
+        for (int c = 0; c < m; ++c) s2 += A[r * m + c] * A[r * m + c], br -= A[r * m + c] * lo[c];
+        nrm[r] = s2 > 0.0 ? sqrt(s2) : 1.0;
+        double sg = br < 0.0 ? -1.0 : 1.0, sc = sg / nrm[r];
+        for (int c = 0; c < m; ++c) T[r][c] = A[r * m + c] * sc;
+        for (int c = 0; c < n; ++c) T[r][m + c] = c == r ? 1.0 : 0.0;
+        b[r] = br * sc;
+        xB[r] = b[r];
+        basis[r] = m + r;
+    }
+    double bsum = 0.0;
+    for (int r = 0; r < n; ++r) bsum += b[r];
+    for (int j = 0; j < nc; ++j) {
+        ub[j] = j < m ? hi[j] - lo[j] : INFINITY;
+        cost[j] = j < m ? 0.0 : 1.0;
+        at_upper[j] = out[j] = 0;
+        is_basic[j] = j >= m;
+    }
+    memcpy(T0, T, sizeof T);
+    const double piv_tol = 1e-11, d_tol = 1e-12 * (bsum > 1.0 ? bsum : 1.0);
+    for (int iter = 0; iter < 50 * nc; ++iter) {
+        int j = -1;
+        for (int c = 0; c < nc && j < 0; ++c) {
+            if (out[c] || is_basic[c]) continue;
+            double d = cost[c];
+            for (int r = 0; r < k; ++r) d -= cost[basis[r]] * T[r][c];
+            if ((!at_upper[c] && d < -d_tol) || (at_upper[c] && d > d_tol)) j = c;
+        }
+        if (j < 0) break;
+        double sigma = at_upper[j] ? -1.0 : 1.0, alpha[MAXN], t_best = ub[j];
+        int leave = -1, to_upper = 0;
+        for (int r = 0; r < k; ++r) {
+            alpha[r] = sigma * T[r][j];
+            double t;
+            int up;
+            if (alpha[r] > piv_tol) {
+                t = xB[r] / alpha[r], up = 0;
+            } else if (alpha[r] < -piv_tol && isfinite(ub[basis[r]])) {
+                t = (ub[basis[r]] - xB[r]) / -alpha[r], up = 1;
+            } else {
+                continue;
+            }
+            if (t < 0.0) t = 0.0;
+            if (t < t_best || (t == t_best && leave >= 0 && basis[r] < basis[leave]))
+                t_best = t, leave = r, to_upper = up;
+        }
+        if (!isfinite(t_best)) break;
+        for (int r = 0; r < k; ++r) xB[r] -= t_best * alpha[r];
+        if (leave < 0) {
+            at_upper[j] = !at_upper[j];
+            continue;
+        }
+        int old = basis[leave];
+        at_upper[old] = to_upper;
+        is_basic[old] = 0;
+        if (old >= m) out[old] = 1;
+        double entering = (at_upper[j] ? ub[j] : 0.0) + sigma * t_best;
+        at_upper[j] = 0;
+        double pv = T[leave][j];
+        for (int c = 0; c < nc; ++c) T[leave][c] /= pv;
+        for (int r = 0; r < k; ++r) {
+            if (r == leave) continue;
+            double fac = T[r][j];
+            if (fac != 0.0)
+                for (int c = 0; c < nc; ++c) T[r][c] -= fac * T[leave][c];
+        }
+        basis[leave] = j;
+        is_basic[j] = 1;
+        xB[leave] = entering;
+    }
+    /* re-solve the final basis: B x_B = b - (nonbasic columns at their upper bound) */
+    double B[MAXN][MAXN + 1], x[LPC];
+    for (int c = 0; c < nc; ++c) x[c] = (!is_basic[c] && at_upper[c]) ? ub[c] : 0.0;
+    for (int r = 0; r < k; ++r) {
+        double s = b[r];
+        for (int c = 0; c < nc; ++c) s -= T0[r][c] * x[c];
+        for (int c = 0; c < k; ++c) B[r][c] = T0[r][basis[c]];
+        B[r][k] = s;
+    }
+    for (int c = 0; c < k; ++c) {
+        int pr = c;
+        for (int r = c + 1; r < k; ++r)
+            if (fabs(B[r][c]) > fabs(B[pr][c])) pr = r;
+        if (B[pr][c] == 0.0) return 0;
+        if (pr != c)
+            for (int q = 0; q <= k; ++q) {
+                double tmp = B[c][q];
+                B[c][q] = B[pr][q], B[pr][q] = tmp;
+            }
+        for (int r = c + 1; r < k; ++r) {
+            double fac = B[r][c] / B[c][c];
+            for (int q = c; q <= k; ++q) B[r][q] -= fac * B[c][q];
+        }
+    }
+    for (int c = k - 1; c >= 0; --c) {
+        double s = B[c][k];
+        for (int q = c + 1; q < k; ++q) s -= B[c][q] * x[basis[q]];
+        x[basis[c]] = s / B[c][c];
+    }
+    double err = 0.0;
+    for (int c = 0; c < m; ++c) {
+        v[c] = lo[c] + x[c];
+        if (v[c] < lo[c] - f_tol || v[c] > hi[c] + f_tol) return 0;
+    }
+    for (int r = 0; r < n; ++r) {
+        double s = w[r];
+        for (int c = 0; c < m; ++c) s += A[r * m + c] * v[c];
+        err += fabs(s) / nrm[r];
+    }
+    if (err > f_tol) return 0;
+    for (int c = 0; c < m; ++c) v[c] = clip(v[c], lo[c], hi[c]);
+    return 1;
+}
+
+/* The exact fallback: the puncture point from f0 towards the LP's vertex. */
+static int exact_fallback(int n, int m, const double *A, const double *w, const double *lo,
+                          const double *hi, const gram_t *g, double f_tol, double *f) {
+    double v[MAXM], f0[MAXM];
+    if (!feasible_vertex(n, m, A, w, lo, hi, f_tol, v)) return 0;
+    min_norm_forces(n, m, A, w, g->Gp, f0);
+    double s = 0.0;
+    for (int c = 0; c < m; ++c) {
+        double d = v[c] - f0[c];
+        if (f0[c] < lo[c]) {
+            double t = (lo[c] - f0[c]) / d;
+            if (t > s) s = t;
+        } else if (f0[c] > hi[c]) {
+            double t = (hi[c] - f0[c]) / d;
+            if (t > s) s = t;
+        }
+    }
+    if (s > 1.0) s = 1.0;
+    for (int c = 0; c < m; ++c) f[c] = clip(f0[c] + s * (v[c] - f0[c]), lo[c], hi[c]);
+    return 1;
+}
+
 /* g_j / g_max = (d_min^2 / d_j^2)^(p/2) for p/2 not an integer (integers: by squaring). */
 static double corner_weight(double ratio, double half_p) {
     return half_p == 0.5 ? sqrt(ratio) : pow(ratio, half_p);
@@ -435,6 +582,7 @@ typedef struct {
     double p, f_tol, d_tol_sq, rank_tol;
     double *d2, *f_out, *res_out;
     int rank;
+    int exact; /* 1: the exact LP fallback when the feasible method finds nothing */
 } cdpr_problem_t;
 
 /*
@@ -443,6 +591,7 @@ typedef struct {
  * mode: MODE_AUTO (feasible method, else nearest corner), MODE_NC, MODE_FEASIBLE.
  * f_tol: feasibility tolerance [N]; d_tol_sq: on-S threshold [N^2].
  * Writes f_out (m_all forces, 0 for inactive cables), res_out = A^T f + w (n), rank.
+ * P->exact: the exact LP fallback (feasible_vertex) decides when the feasible method misses.
  * Returns the producer (PRODUCER_*), NOT_FOUND (MODE_FEASIBLE found nothing),
  * BAD_VALUES (NaN/Inf in A^T or w) or BAD_SIZES.
  */
@@ -465,6 +614,10 @@ int cdpr_run(cdpr_problem_t *P, int mode) {
         int found = icf ? improved_closed_form(n, m, A, P->w, P->lo, P->hi, &g, P->f_tol, f)
                         : puncture(n, m, A, P->w, P->lo, P->hi, &g, P->f_tol, f);
         if (found) producer = icf ? PRODUCER_ICF : PRODUCER_PUNCTURE;
+        /* misses are possible for r >= 2 (r = 1 too with the improved closed form) */
+        if (!found && P->exact && g.rank == n && (m - n >= 2 || (icf && m - n == 1)) &&
+            exact_fallback(n, m, A, P->w, P->lo, P->hi, &g, P->f_tol, f))
+            producer = PRODUCER_LP;
     }
     if (producer < 0) {
         if (mode == MODE_FEASIBLE) return NOT_FOUND;

@@ -14,6 +14,8 @@ required)::
     method: auto                       # auto | auto_qp | nearest_corner | slack_qp
     feasible_method: puncture          # puncture | improved_closed_form
     p: 20                              # nearest-corner exponent (eq. 12)
+    max_force_rate: 2000               # force-rate limit [N/s] (step: rate * dt); 0: off
+    exact_fallback: true               # exact LP feasibility test when puncture misses
     gains: {zeta: 400, rho0: 0.2, Dp: 110}   # eq. 14/15 (+ zeta_rot, rho0_rot, Dp_rot)
     qp: {D1: 1.0, D2: 0.001}           # slack-QP weights (eq. 10)
     duration: 1.0                      # simulated time [s]
@@ -42,6 +44,7 @@ from numpy.typing import NDArray
 from cdpr_core.distribution import FeasibleMethod, Method
 from cdpr_core.errors import ConfigError
 from cdpr_core.robot import RobotModel, load_robot, read_yaml
+from cdpr_core.transfer import MAX_FORCE_RATE
 from cdpr_core.wrench import FieldGains
 
 __all__ = [
@@ -67,6 +70,8 @@ _KEYS = {
     "method",
     "feasible_method",
     "p",
+    "max_force_rate",
+    "exact_fallback",
     "gains",
     "qp",
     "duration",
@@ -110,6 +115,8 @@ class Scenario:
     method: Method = Method.AUTO
     feasible_method: FeasibleMethod = FeasibleMethod.PUNCTURE
     p: float = 20.0
+    max_force_rate: float = MAX_FORCE_RATE
+    exact_fallback: bool = True
     gains: FieldGains = field(default_factory=FieldGains)
     D1: float = 1.0
     D2: float = 1e-3
@@ -194,6 +201,8 @@ def scenario_from_dict(
             FeasibleMethod, data.get("feasible_method", "puncture"), "feasible_method"
         ),
         p=_positive(data.get("p", 20.0), "p"),
+        max_force_rate=_rate(data.get("max_force_rate", MAX_FORCE_RATE)),
+        exact_fallback=_flag(data.get("exact_fallback", True), "exact_fallback"),
         gains=_gains(data.get("gains") or {}),
         D1=_positive(_mapping(data.get("qp") or {}, "qp", {"D1", "D2"}).get("D1", 1.0), "qp.D1"),
         D2=_positive(_mapping(data.get("qp") or {}, "qp", {"D1", "D2"}).get("D2", 1e-3), "qp.D2"),
@@ -279,6 +288,19 @@ def _positive(value: Any, key: str) -> float:
     if v <= 0.0:
         raise ConfigError(f"'{key}' must be > 0, got {value!r}")
     return v
+
+
+def _rate(value: Any) -> float:
+    v = _number(value, "max_force_rate")
+    if v < 0.0:
+        raise ConfigError(f"'max_force_rate' must be >= 0 N/s (0: off), got {value!r}")
+    return v
+
+
+def _flag(value: Any, key: str) -> bool:
+    if not isinstance(value, bool):
+        raise ConfigError(f"'{key}' must be true or false, got {value!r}")
+    return value
 
 
 def _count(value: Any, key: str, minimum: int) -> int:

@@ -10,7 +10,8 @@ Definitions (stated in docs/results.md):
 * **overshoot**: max_k (r_k - r_f) . u, clipped at 0, with u the unit vector from start to
   goal: how far the platform travels beyond the goal along the rescue direction [m].
 * **switch**: a step whose producing method differs from the previous step's; its force
-  jump is max_i |f_k,i - f_k-1,i| over the cables intact at both steps [N].
+  jump is max_i |f_k,i - f_k-1,i| over the cables intact at both steps [N]; its wrench
+  error is the integral of ||A^T f + w|| from 10 steps before to 50 steps after it [N s].
 """
 
 from __future__ import annotations
@@ -104,9 +105,17 @@ def switches(res: ScenarioResult) -> list[dict[str, Any]]:
                 "to": Producer(int(res.producer[k])).name.lower(),
                 "force_jump_N": float(jumps[k - 1]),
                 "typical_step_change_N": float(np.median(near)) if near.size else 0.0,
+                "wrench_error_Ns": _integrated_error(res, k),
             }
         )
     return out
+
+
+def _integrated_error(res: ScenarioResult, k: int, before: int = 10, after: int = 50) -> float:
+    """The integral of ||A^T f + w|| over steps k - before .. k + after [N s]: what the
+    wrench error around a switch costs (a rate limit trades it for continuity)."""
+    lo, hi = max(0, k - before), min(res.t.size, k + after + 1)
+    return float(np.linalg.norm(res.residual[lo:hi], axis=1).sum() * res.scenario.dt)
 
 
 def bounds_check(res: ScenarioResult, tol: float = 1e-6) -> dict[str, Any]:

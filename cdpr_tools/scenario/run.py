@@ -59,6 +59,9 @@ def make_distributor(scenario: Scenario) -> ForceDistributor:
         p=scenario.p,
         D1=scenario.D1,
         D2=scenario.D2,
+        exact_fallback=scenario.exact_fallback,
+        max_force_rate=scenario.max_force_rate,
+        period=scenario.dt,
     )
     return ForceDistributor(robot.n, robot.f_min, robot.f_max, cfg)
 

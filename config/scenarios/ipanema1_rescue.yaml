@@ -15,6 +15,7 @@ break: {time: 0.0, cable: 0}
 method: auto
 feasible_method: puncture
 p: 20
+max_force_rate: 0   # the paper's method: no force-rate limit (bench/switches.py compares)
 gains: {zeta: 2500.0, rho0: 0.2, Dp: 500.0, zeta_rot: 20.0, rho0_rot: 0.2, Dp_rot: 4.0}
 duration: 4.0
 dt: 0.001
