@@ -22,7 +22,12 @@ def closed_form(
     The point of S closest to the box centre; feasible only if it lies in the box.
     """
     f_m = 0.5 * (f_min + f_max)
-    return f_m - AT.T @ (fac.G_pinv @ (w + AT @ f_m))
+    return f_m - _pinv(AT, fac) @ (w + AT @ f_m)
+
+
+def _pinv(AT: FloatArray, fac: GramFactor) -> FloatArray:
+    """(A^T)^+ from the factor (its SVD), else A (A^T A)^+."""
+    return fac.AT_pinv if fac.AT_pinv is not None else AT.T @ fac.G_pinv
 
 
 def improved_closed_form(
@@ -36,8 +41,9 @@ def improved_closed_form(
     """Improved closed form (Pott 2013): fix the most violated cable at its bound and repeat.
 
     Each fixing moves cable k to the wrench side, w <- w + a_k f_k, and removes column a_k;
-    (A^T A)^+ of the reduced matrix follows from a Sherman-Morrison downdate, so the method
-    needs no new factorisation and at most r iterations.
+    the reduced matrix's pseudo-inverse comes from its SVD (at most r of them), not from a
+    Sherman-Morrison downdate of (A^T A)^+, whose normal-equation error ~eps cond^2 reached
+    1e-6 N at cond 5e3 (issue #16).
 
     Parameters
     ----------
@@ -51,7 +57,7 @@ def improved_closed_form(
     n, m = AT.shape
     if fac.rank < n:
         return None
-    G_pinv = fac.G_pinv
+    pinv = _pinv(AT, fac)
     free = np.ones(m, dtype=bool)
     f = np.empty(m)
     w_eff = w
@@ -59,7 +65,7 @@ def improved_closed_form(
     A_F, lo_F, hi_F = AT, f_min, f_max  # the free cables (all of them at first)
     for _ in range(m - n + 1):
         f_m = 0.5 * (lo_F + hi_F)
-        f_F = f_m - A_F.T @ (G_pinv @ (w_eff + A_F @ f_m))
+        f_F = f_m - pinv @ (w_eff + A_F @ f_m)
         low = lo_F - f_F
         high = f_F - hi_F
         viol = np.maximum(low, high)
@@ -71,14 +77,12 @@ def improved_closed_form(
             return None
         k = int(np.flatnonzero(free)[k_local])
         bound = f_min[k] if low[k_local] > high[k_local] else f_max[k]
-        a_k = AT[:, k]
-        Ga = G_pinv @ a_k
-        denom = 1.0 - a_k @ Ga
-        if denom <= 1e-12:  # the remaining cables would lose rank
-            return None
-        G_pinv = G_pinv + np.outer(Ga, Ga) / denom
         f[k] = bound
         free[k] = False
-        w_eff = w_eff + a_k * bound
+        w_eff = w_eff + AT[:, k] * bound
         A_F, lo_F, hi_F = AT[:, free], f_min[free], f_max[free]
+        U, sv, Vt = np.linalg.svd(A_F, full_matrices=False)
+        if sv[-1] <= 1e-6 * sv[0]:  # the remaining cables would lose rank
+            return None
+        pinv = (Vt.T / sv) @ U.T
     return None

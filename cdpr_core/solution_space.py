@@ -1,8 +1,8 @@
 """The solution space S = {f : A^T f = -w} = {f0 + H lambda} (Boumann & Bruckmann 2020, eqs. 5-7).
 
-Everything here is built on one factorisation per cycle: the eigen-decomposition of the
-Gram matrix A^T A (n x n), which yields its (pseudo-)inverse, the rank of A^T, and with it
-f0, the closed forms and the nearest-corner distances.
+Everything here is built on one factorisation per cycle: the thin SVD of A^T, which
+yields the pseudo-inverses of A^T and of the Gram matrix A^T A, the rank of A^T, and with
+them f0, the closed forms and the nearest-corner distances.
 """
 
 from __future__ import annotations
@@ -19,41 +19,45 @@ FloatArray = NDArray[np.float64]
 
 
 class GramFactor(NamedTuple):
-    """Pseudo-inverse of the Gram matrix A^T A and the rank of A^T.
+    """Pseudo-inverse of the Gram matrix A^T A and of A^T, and the rank of A^T.
 
     Attributes
     ----------
     G_pinv : (n, n) ndarray   (A^T A)^+, equal to (A^T A)^-1 when A^T has full row rank.
     rank : int                numerical rank of A^T.
     cond : float              condition number of A^T (ratio of extreme singular values).
+    AT_pinv : (m, n) ndarray  (A^T)^+ = A (A^T A)^+, from the SVD (None: use A G_pinv).
     """
 
     G_pinv: FloatArray
     rank: int
     cond: float
+    AT_pinv: FloatArray | None = None
 
 
 def gram_factor(AT: FloatArray, rank_tol: float = 1e-6) -> GramFactor:
-    """Factorise A^T A once per cycle.
+    """Factorise A^T once per cycle: its thin SVD A^T = U S V^T.
+
+    (A^T)^+ = V S^-1 U^T and (A^T A)^+ = U S^-2 U^T come from the singular values
+    themselves, not from the eigenvalues of A^T A (normal equations), so f0 = -(A^T)^+ w
+    carries an error ~eps cond(A^T) instead of ~eps cond(A^T)^2 (issue #16: 1.6e-6 N off
+    on an ipanema1 pose of condition 5e3).
 
     Parameters
     ----------
     AT : (n, m) ndarray   structure matrix A^T.
-    rank_tol : float      singular values below rank_tol * sigma_max count as zero. The
-        eigenvalues of A^T A carry rounding of ~eps * lambda_max, i.e. ~1e-8 sigma_max in
-        singular values, so rank_tol must stay well above 1e-8; a CDPR pose with
-        cond(A^T) > 1e6 is singular for any practical purpose.
+    rank_tol : float      singular values below rank_tol * sigma_max count as zero; a CDPR
+        pose with cond(A^T) > 1e6 is singular for any practical purpose.
     """
-    lam, Q = np.linalg.eigh(AT @ AT.T)
-    lam_min, lam_max = float(lam[0]), float(lam[-1])
-    # lambda = sigma^2, so the rank test on lambda uses rank_tol^2.
-    floor = (rank_tol * rank_tol) * lam_max
-    cond = math.sqrt(lam_max / lam_min) if lam_min > 0 else math.inf
-    if lam_min > floor:  # full row rank: the common case, one product
-        return GramFactor((Q / lam) @ Q.T, lam.size, cond)
-    keep = lam > floor if lam_max > 0 else lam > math.inf
-    Qk = Q[:, keep] / np.sqrt(lam[keep])
-    return GramFactor(Qk @ Qk.T, int(keep.sum()), cond)
+    U, sv, Vt = np.linalg.svd(AT, full_matrices=False)
+    n = AT.shape[0]
+    s_max = float(sv[0]) if sv.size else 0.0
+    s_min = float(sv[-1]) if sv.size == n else 0.0
+    cond = s_max / s_min if s_min > 0 else math.inf
+    keep = sv > rank_tol * s_max if s_max > 0 else sv > math.inf
+    Uk, sk, Vk = U[:, keep], sv[keep], Vt[keep].T
+    G_pinv = (Uk / (sk * sk)) @ Uk.T
+    return GramFactor(G_pinv, int(keep.sum()), cond, (Vk / sk) @ Uk.T)
 
 
 def min_norm_forces(AT: FloatArray, w: FloatArray, fac: GramFactor) -> FloatArray:
@@ -63,9 +67,11 @@ def min_norm_forces(AT: FloatArray, w: FloatArray, fac: GramFactor) -> FloatArra
     least-squares solution: it makes ||A^T f + w|| as small as any f can.
 
     >>> AT = np.array([[1.0, -1.0, 0.0], [0.0, 0.0, 1.0]])
-    >>> min_norm_forces(AT, np.array([-2.0, -1.0]), gram_factor(AT))
+    >>> min_norm_forces(AT, np.array([-2.0, -1.0]), gram_factor(AT)) + 0.0
     array([ 1., -1.,  1.])
     """
+    if fac.AT_pinv is not None:
+        return -(fac.AT_pinv @ w)
     return -(AT.T @ (fac.G_pinv @ w))
 
 

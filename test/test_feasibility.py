@@ -220,3 +220,28 @@ def test_distributor_rate_limit_bounds_the_step_and_recomputes_the_residual(back
         if np.abs(res.forces - raw.forces).max() > 1e-9:
             assert not res.wrench_met and "rate limited" in res.status
         prev = res.forces
+
+
+def test_r2_rescue_with_the_default_rate_limit_switches_without_a_jump():
+    """docs/results.md: without the limit the NC -> puncture switch steps 57.7 N (26x its
+    neighbours); with the default limit every switch step is <= 2x its neighbours' median,
+    and the rescue settles within +10 % of the unlimited time."""
+    from dataclasses import replace
+    from pathlib import Path
+
+    from cdpr_core.transfer import MAX_FORCE_RATE
+    from cdpr_tools.scenario.config import load_scenario
+    from cdpr_tools.scenario.metrics import summarize
+    from cdpr_tools.scenario.run import run_scenario
+
+    path = Path(__file__).resolve().parent.parent / "config" / "scenarios" / "r2_rescue.yaml"
+    base = replace(load_scenario(path), duration=1.6)
+    free = summarize(run_scenario(replace(base, max_force_rate=0.0)))
+    lim = summarize(run_scenario(replace(base, max_force_rate=MAX_FORCE_RATE)))
+    assert max(s["force_jump_N"] / s["typical_step_change_N"] for s in free["switches"]) > 10
+    assert lim["switches"]
+    for s in lim["switches"]:
+        assert s["force_jump_N"] <= 2.0 * s["typical_step_change_N"] + 1e-9, s
+        assert s["force_jump_N"] <= MAX_FORCE_RATE * base.dt * (1 + 1e-9)
+    assert lim["t_end_s"] <= 1.10 * free["t_end_s"]
+    assert lim["bounds"]["within_bounds"] and lim["bounds"]["broken_cables_zero"]
