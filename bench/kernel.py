@@ -4,7 +4,10 @@ For the shipped robots and random robots with m = 3 ... 12 cables (intact and wi
 broken cable), times on the same smoothly varying inputs:
   feasible  - the puncture method (feasibility check + feasible forces)
   NCM       - the nearest corner method alone
-  switching - what the force node calls each cycle (puncture, else nearest corner)
+  switching - what the force node calls each cycle (puncture, else the exact LP fallback,
+              else nearest corner)
+  no LP     - switching without the exact fallback (exact_fallback=False): the baseline
+              of the p99 ratio switching / no LP (issue #16: at most 2x)
   numpy     - the same switching call on the numpy reference backend
   QP        - OSQP's warm-started slack QP (eq. 10), the optimisation baseline
 and prints each method's ratio to the QP (QP time / method time) measured in this run.
@@ -88,10 +91,11 @@ def bench_robot(robot, calls: int, broken: bool, rng) -> dict[str, np.ndarray]:
         ("feasible", Method.AUTO, Backend.AUTO),
         ("NCM", Method.NEAREST_CORNER, Backend.AUTO),
         ("switching", Method.AUTO, Backend.AUTO),
+        ("nolp", Method.AUTO, Backend.AUTO),
         ("numpy", Method.AUTO, Backend.NUMPY),
         ("QP", Method.SLACK_QP, Backend.AUTO),
     ):
-        cfg = DistributorConfig(method=method, backend=backend)
+        cfg = DistributorConfig(method=method, backend=backend, exact_fallback=name != "nolp")
         d = ForceDistributor(robot.n, robot.f_min, robot.f_max, cfg)
         if broken:
             d.remove_cable(0)
@@ -128,10 +132,10 @@ def main() -> None:
     )
     head = (
         "| robot | m | n | broken | feasible share | puncture | nearest corner | "
-        "switching | switching (numpy) | slack QP (OSQP) | QP/switching |"
+        "switching | no LP | p99 ratio | switching (numpy) | slack QP (OSQP) | QP/switching |"
     )
     print(head)
-    print("|" + "---|" * 11)
+    print("|" + "---|" * 13)
     for robot in robots:
         for broken in (False, True):
             if broken and robot.m - 1 < 1:
@@ -139,10 +143,12 @@ def main() -> None:
             r = bench_robot(robot, calls, broken, rng)
             cell = lambda a: f"{np.median(a):.1f} / {np.percentile(a, 99):.1f}"  # noqa: E731
             ratio = np.median(r["QP"]) / np.median(r["switching"])
+            p99 = np.percentile(r["switching"], 99) / np.percentile(r["nolp"], 99)
             print(
                 f"| {robot.name} | {robot.m - broken} | {robot.n} | {'yes' if broken else 'no'} "
                 f"| {r['feasible_share'][0]:.2f} | {cell(r['feasible'])} | {cell(r['NCM'])} | "
-                f"{cell(r['switching'])} | {cell(r['numpy'])} | {cell(r['QP'])} | {ratio:.1f}x |",
+                f"{cell(r['switching'])} | {cell(r['nolp'])} | {p99:.2f}x | {cell(r['numpy'])} | "
+                f"{cell(r['QP'])} | {ratio:.1f}x |",
                 flush=True,
             )
 
