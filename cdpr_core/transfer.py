@@ -18,7 +18,7 @@ __all__ = ["MAX_FORCE_RATE", "ForceRateLimiter"]
 
 FloatArray = NDArray[np.float64]
 
-MAX_FORCE_RATE = 2000.0  # [N/s] the force node's and the scenarios' default (docs/results.md)
+MAX_FORCE_RATE = 2000.0  # [N/s] the recommended limit (docs/results.md 5d); the node's default is 0
 
 
 class ForceRateLimiter:

@@ -14,7 +14,7 @@ required)::
     method: auto                       # auto | auto_qp | nearest_corner | slack_qp
     feasible_method: puncture          # puncture | improved_closed_form
     p: 20                              # nearest-corner exponent (eq. 12)
-    max_force_rate: 2000               # force-rate limit [N/s] (step: rate * dt); 0: off
+    max_force_rate: 2000               # force-rate limit [N/s] (step: rate * dt); 0: off (default)
     exact_fallback: true               # exact LP feasibility test when puncture misses
     gains: {zeta: 400, rho0: 0.2, Dp: 110}   # eq. 14/15 (+ zeta_rot, rho0_rot, Dp_rot)
     qp: {D1: 1.0, D2: 0.001}           # slack-QP weights (eq. 10)
@@ -44,7 +44,6 @@ from numpy.typing import NDArray
 from cdpr_core.distribution import FeasibleMethod, Method
 from cdpr_core.errors import ConfigError
 from cdpr_core.robot import RobotModel, load_robot, read_yaml
-from cdpr_core.transfer import MAX_FORCE_RATE
 from cdpr_core.wrench import FieldGains
 
 __all__ = [
@@ -115,7 +114,7 @@ class Scenario:
     method: Method = Method.AUTO
     feasible_method: FeasibleMethod = FeasibleMethod.PUNCTURE
     p: float = 20.0
-    max_force_rate: float = MAX_FORCE_RATE
+    max_force_rate: float = 0.0
     exact_fallback: bool = True
     gains: FieldGains = field(default_factory=FieldGains)
     D1: float = 1.0
@@ -201,7 +200,7 @@ def scenario_from_dict(
             FeasibleMethod, data.get("feasible_method", "puncture"), "feasible_method"
         ),
         p=_positive(data.get("p", 20.0), "p"),
-        max_force_rate=_rate(data.get("max_force_rate", MAX_FORCE_RATE)),
+        max_force_rate=_rate(data.get("max_force_rate", 0.0)),
         exact_fallback=_flag(data.get("exact_fallback", True), "exact_fallback"),
         gains=_gains(data.get("gains") or {}),
         D1=_positive(_mapping(data.get("qp") or {}, "qp", {"D1", "D2"}).get("D1", 1.0), "qp.D1"),
