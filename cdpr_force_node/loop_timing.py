@@ -81,6 +81,7 @@ class LoopStats:
         self.wrong_frame = 0
         self.zero_stamps = 0
         self.future_stamps = 0
+        self.window_hygiene = (0, 0, 0)  # the three above at the last report
         # The output guard (controller.guard_forces): cycles it replaced by the safe hold,
         # in all and per window, and the cause of the last one. Per window: cycles whose
         # wrench was not met, and the last such cycle's (result, w, intact cables).

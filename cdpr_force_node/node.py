@@ -723,6 +723,14 @@ class ForceNode(Node):
         if old or lag:
             conds = (self._old_cond, self._lag_cond)
             found.append((WARN, "; ".join(c.detail for c in conds if c.active)))
+        hygiene = (st.wrong_frame, st.zero_stamps, st.future_stamps)
+        new = [now_ - before for now_, before in zip(hygiene, st.window_hygiene, strict=True)]
+        st.window_hygiene = hygiene
+        if any(new):  # input hygiene (logged per kind as they come): in the report too
+            found.append((WARN, (
+                f"states in {span:.1f} s: {new[0]} in another frame (dropped), "
+                f"{new[1]} stamped 0, {new[2]} stamped > {_FUTURE_S:.0f} s ahead"
+            )))  # fmt: skip
         if rate < 0.95 * target:
             found.append((WARN, f"rate {rate:.0f} Hz < target"))
         if found:
@@ -750,6 +758,9 @@ class ForceNode(Node):
             KeyValue(key="older_states", value=str(st.older_states)),
             KeyValue(key="stale_states", value=str(st.stale_states)),
             KeyValue(key="max_state_age_s", value=f"{st.max_state_age:.6f}"),
+            KeyValue(key="wrong_frame_states", value=str(st.wrong_frame)),
+            KeyValue(key="zero_stamp_states", value=str(st.zero_stamps)),
+            KeyValue(key="future_stamp_states", value=str(st.future_stamps)),
             KeyValue(key="broken_cables", value=str(sorted(self._broken))),
             KeyValue(key="guard_trips", value=str(st.guard_trips)),
             KeyValue(key="guard_cause", value=st.guard_cause),

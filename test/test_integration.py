@@ -359,7 +359,9 @@ def test_markers_decode_with_mcap_ros2_and_colour_cables_by_the_forces(rescue_ru
                 continue
             forces, active = setpoints[key]
             rgb = (mk.color.r, mk.color.g, mk.color.b)
-            if not active[mk.id]:
+            # broken by the setpoint, or already by the state the array was drawn with (a
+            # safe hold at the start is published before the node has removed the cable)
+            if not active[mk.id] or (mk.id == 1 and mk.color.a < 0.5):
                 assert mk.id == 1 and rgb == pytest.approx((0.5, 0.5, 0.5)) and mk.color.a < 0.5
                 assert len(mk.points) > 2  # dashed
                 broken += 1
