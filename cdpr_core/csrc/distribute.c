@@ -277,6 +277,25 @@ static int puncture_r1(int n, int m, const double *A, const double *f0, const do
     return 1;
 }
 
+/* The puncture step (puncture_parameter): the point where the segment from f0 to a
+ * feasible point `in` enters the force box, s = the largest slab entry in [0, 1]. */
+static void enter_box(int m, const double *f0, const double *in, const double *lo,
+                      const double *hi, double *f) {
+    double s = 0.0;
+    for (int c = 0; c < m; ++c) {
+        double d = in[c] - f0[c];
+        if (f0[c] < lo[c]) {
+            double t = (lo[c] - f0[c]) / d;
+            if (t > s) s = t;
+        } else if (f0[c] > hi[c]) {
+            double t = (hi[c] - f0[c]) / d;
+            if (t > s) s = t;
+        }
+    }
+    if (s > 1.0) s = 1.0;
+    for (int c = 0; c < m; ++c) f[c] = clip(f0[c] + s * (in[c] - f0[c]), lo[c], hi[c]);
+}
+
 /* puncture.puncture_from_factor: f0 if it is in the box, else the entry point of the
  * segment from f0 towards an inner point (exact on the line S for r = 1). */
 static int puncture(int n, int m, const double *A, const double *w, const double *lo,
@@ -295,19 +314,7 @@ static int puncture(int n, int m, const double *A, const double *w, const double
     if (r <= 0) return 0;
     if (r == 1) return puncture_r1(n, m, A, f0, lo, hi, g, f_tol, f);
     if (!improved_closed_form(n, m, A, w, lo, hi, g, f_tol, fin)) return 0;
-    double s = 0.0; /* puncture_parameter: slab entry, clipped to [0, 1] */
-    for (int c = 0; c < m; ++c) {
-        double d = fin[c] - f0[c];
-        if (f0[c] < lo[c]) {
-            double t = (lo[c] - f0[c]) / d;
-            if (t > s) s = t;
-        } else if (f0[c] > hi[c]) {
-            double t = (hi[c] - f0[c]) / d;
-            if (t > s) s = t;
-        }
-    }
-    if (s > 1.0) s = 1.0;
-    for (int c = 0; c < m; ++c) f[c] = clip(f0[c] + s * (fin[c] - f0[c]), lo[c], hi[c]);
+    enter_box(m, f0, fin, lo, hi, f);
     return 1;
 }
 
@@ -442,19 +449,7 @@ static int exact_fallback(int n, int m, const double *A, const double *w, const 
     double v[MAXM], f0[MAXM];
     if (!feasible_vertex(n, m, A, w, lo, hi, f_tol, v)) return 0;
     min_norm_forces(n, m, A, w, g->Gp, f0);
-    double s = 0.0;
-    for (int c = 0; c < m; ++c) {
-        double d = v[c] - f0[c];
-        if (f0[c] < lo[c]) {
-            double t = (lo[c] - f0[c]) / d;
-            if (t > s) s = t;
-        } else if (f0[c] > hi[c]) {
-            double t = (hi[c] - f0[c]) / d;
-            if (t > s) s = t;
-        }
-    }
-    if (s > 1.0) s = 1.0;
-    for (int c = 0; c < m; ++c) f[c] = clip(f0[c] + s * (v[c] - f0[c]), lo[c], hi[c]);
+    enter_box(m, f0, v, lo, hi, f);
     return 1;
 }
 
