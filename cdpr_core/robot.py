@@ -52,6 +52,7 @@ __all__ = [
     "RobotModel",
     "Winch",
     "cable_length_from_joint",
+    "effort_from_tension",
     "joint_from_cable_length",
     "load_robot",
     "robot_from_dict",
@@ -501,6 +502,20 @@ def tension_from_effort(winch: Winch, effort: float) -> float:
     if winch.tension_source == "load_cell":
         return effort
     return -winch.sign * effort / winch.length_per_rad
+
+
+def effort_from_tension(winch: Winch, tension: float) -> float:
+    """The joint effort that commands cable tension f [N]: the inverse of
+    :func:`tension_from_effort` (``drum_torque``: tau = -sign * f * length_per_rad [N m];
+    ``load_cell``: the effort is f).
+
+    >>> w = Winch("winch_0", 0.04, 1.0, 1, "drum_torque")
+    >>> round(effort_from_tension(w, 50.0), 12)
+    -2.0
+    """
+    if winch.tension_source == "load_cell":
+        return tension
+    return -winch.sign * tension * winch.length_per_rad
 
 
 def winches_from_yaml(value: Any, m: int) -> tuple[Winch, ...] | None:

@@ -20,10 +20,12 @@ __all__ = [
     "EFFORT_COMMANDS",
     "EVENT_QOS",
     "FAST_STREAM_QOS",
+    "JOINT_STATES",
     "LATCHED_QOS",
     "MARKERS",
     "PARAMETER_EVENTS",
     "PLATFORM_POSE",
+    "POSE_ESTIMATE",
     "REALTIME_QOS",
     "REQUEST_BREAK",
     "SETPOINT",
@@ -90,6 +92,11 @@ SETPOINT = TopicSpec("/cdpr/winch_setpoint", "cdpr_msgs/msg/WinchSetpoint", FAST
 EFFORT_COMMANDS = TopicSpec(
     "/winch_effort_controller/commands", "std_msgs/msg/Float64MultiArray", FAST_STREAM_QOS
 )
+# ros2_control joint_state_broadcaster convention; the sim's cell interface publishes it,
+# the force node reads it with state_source joint_states.
+JOINT_STATES = TopicSpec("/joint_states", "sensor_msgs/msg/JointState", STREAM_QOS)
+# The force node's forward-kinematics pose (state_source joint_states), one per joint state.
+POSE_ESTIMATE = TopicSpec("/cdpr/pose_estimate", "cdpr_msgs/msg/PoseEstimate", STREAM_QOS)
 DIAGNOSTICS = TopicSpec("/diagnostics", "diagnostic_msgs/msg/DiagnosticArray", STREAM_QOS)
 PARAMETER_EVENTS = TopicSpec(
     "/parameter_events",
@@ -116,4 +123,6 @@ TOPICS: tuple[TopicSpec, ...] = (
     PARAMETER_EVENTS,
     MARKERS,
     PLATFORM_POSE,
+    JOINT_STATES,
+    POSE_ESTIMATE,
 )

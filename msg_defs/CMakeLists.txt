@@ -11,6 +11,7 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/PlatformState.msg"
   "msg/CableBreak.msg"
   "msg/WinchSetpoint.msg"
+  "msg/PoseEstimate.msg"
   DEPENDENCIES builtin_interfaces std_msgs geometry_msgs
 )
 
