@@ -3,13 +3,16 @@ SHELL := /bin/bash
 ENV := source scripts/env.sh
 PY_SRC := cdpr_core cdpr_ros_common cdpr_force_node cdpr_sim_node cdpr_viz_node cdpr_tools bench test launch
 
-.PHONY: setup demo test lint format bench bench-kernel bench-loop bench-wakeup bench-late bench-trace bench-stress results clean
+.PHONY: setup demo demo-cell test lint format bench bench-kernel bench-loop bench-wakeup bench-late bench-trace bench-stress results clean
 
 setup:
 	@bash scripts/setup.sh
 
 demo: setup
 	@$(ENV) && python -m cdpr_tools.demo
+
+demo-cell: setup  # the same rescue on /joint_states: forward kinematics, the node's own break detector
+	@$(ENV) && python -m cdpr_tools.demo --cell
 
 lint: setup
 	@$(ENV) && ruff check $(PY_SRC) && ruff format --check $(PY_SRC)

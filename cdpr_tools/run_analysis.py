@@ -15,7 +15,16 @@ from numpy.typing import NDArray
 from cdpr_ros_common import topics
 from cdpr_tools.bag import BagReader
 
-__all__ = ["RunData", "format_summary", "load_run", "method_switches", "plot_fig6", "summarize"]
+__all__ = [
+    "RunData",
+    "cell_summary",
+    "format_cell_summary",
+    "format_summary",
+    "load_run",
+    "method_switches",
+    "plot_fig6",
+    "summarize",
+]
 
 FloatArray = NDArray[np.float64]
 
@@ -217,7 +226,14 @@ def plot_fig6(
     ax[1].plot(run.t_state[ts], np.linalg.norm(run.vel[ts], axis=1), "k--", lw=0.8, label="|v|")
     ax[0].set_ylabel("position [m]")
     ax[1].set_ylabel("velocity [m/s]")
-    names = ["puncture", "improved_closed_form", "nearest_corner", "slack_qp", "safe_hold"]
+    names = [
+        "puncture",
+        "improved_closed_form",
+        "nearest_corner",
+        "slack_qp",
+        "safe_hold",
+        "feasibility_lp",
+    ]
     used = sorted(set(run.method[tf].tolist()) | {0, 2})
     level = {m: k for k, m in enumerate(used)}
     ax[2].step(run.t_set[tf], [level[m] for m in run.method[tf]], where="post")
@@ -240,3 +256,75 @@ def plot_fig6(
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
+
+
+def cell_summary(path: str | Path, run: RunData) -> dict:
+    """How the force node did on the cell interface (state_source joint_states), judged
+    against the sim's ground truth in the same bag.
+
+    * fk error [m]: distance between the position of each converged PoseEstimate and the
+      sim's PlatformState of the same stamp (a joint state is stamped with its sim step);
+    * break detected [s]: the first CableBreak with reason ``detected`` minus the sim's
+      own event (the ground truth) for that cable; nan if either is missing.
+    """
+    from rclpy.serialization import deserialize_message
+
+    from cdpr_msgs.msg import PlatformState, PoseEstimate
+
+    reader = BagReader(path)
+    truth: dict[int, FloatArray] = {}
+    est: list[tuple[int, FloatArray]] = []
+    not_converged = 0
+    for msg in reader.messages([topics.STATE.name, topics.POSE_ESTIMATE.name]):
+        if msg.topic == topics.STATE.name:
+            s = deserialize_message(msg.data, PlatformState)
+            p = s.pose.position
+            truth[_stamp_ns(s.header.stamp)] = np.array([p.x, p.y, p.z])
+        else:
+            e = deserialize_message(msg.data, PoseEstimate)
+            if e.converged:
+                est.append((_stamp_ns(e.header.stamp), np.asarray(e.pose, dtype=float)))
+            else:
+                not_converged += 1
+    reader.close()
+    d = run.pos.shape[1]
+    errors = [
+        float(np.linalg.norm(x[:d] - truth[ns][:d])) for ns, x in est if ns in truth
+    ]  # d = 2 (planar: x, y; the angle of dof 3 is not a position) or 3
+    err = np.array(errors) if errors else np.full(1, np.nan)
+    latency = float("nan")
+    detected = [(t, c) for t, c, why in run.breaks if why == "detected"]
+    actual = [(t, c) for t, c, why in run.breaks if why != "detected"]
+    for t_true, cable in sorted(actual):
+        hits = [t for t, c in detected if c == cable]
+        if hits:
+            latency = min(hits) - t_true
+            break
+    return {
+        "pose_estimates": len(est) + not_converged,
+        "paired": len(errors),
+        "not_converged": not_converged,
+        "fk_error_p50_m": float(np.percentile(err, 50)),
+        "fk_error_p99_m": float(np.percentile(err, 99)),
+        "fk_error_max_m": float(np.max(err)),
+        "break_detected_s": latency,
+        "detections": len(detected),
+        "false_detections": sum(1 for _t, c in detected if c not in {a for _s, a in actual}),
+    }
+
+
+def format_cell_summary(c: dict) -> str:
+    """The cell demo's extra summary lines (issue #15)."""
+    ms = c["break_detected_s"] * 1e3
+    det = f"{ms:.1f} ms after the break (detector)" if np.isfinite(ms) else "NOT detected"
+    if c["false_detections"]:
+        det += f", {c['false_detections']} false detection(s)"
+    return "\n".join(
+        [
+            "state source      : joint_states (forward kinematics)",
+            f"break detected    : {det}",
+            f"fk error          : p50 {c['fk_error_p50_m'] * 1e3:.3f} / p99 "
+            f"{c['fk_error_p99_m'] * 1e3:.3f} / max {c['fk_error_max_m'] * 1e3:.3f} mm "
+            f"({c['paired']} poses, {c['not_converged']} not converged)",
+        ]
+    )
