@@ -66,6 +66,7 @@ setup(
         ("share/" + package_name + "/config/scenarios", glob("config/scenarios/*.yaml")),
         ("share/" + package_name + "/launch", glob("launch/*.launch.py")),
         ("share/" + package_name + "/config/foxglove", glob("config/foxglove/*.json")),
+        ("share/" + package_name + "/config/ros2_control", glob("config/ros2_control/*.yaml")),
     ],
     # The compiled twin of the 2 kHz distribution path, loaded with ctypes (no Python API):
     # cdpr_core/compiled.py. Built in place by scripts/setup.sh, installed by colcon.
@@ -101,6 +102,7 @@ setup(
             "baginfo = cdpr_tools.baginfo:main",
             "bagrecover = cdpr_tools.bagrecover:main",
             "marker_plot = cdpr_tools.marker_plot:main",
+            "cell_config = cdpr_tools.cell_config:main",
         ],
     },
 )
