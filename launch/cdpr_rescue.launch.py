@@ -1,10 +1,15 @@
 """Jazzy launch file for cells with a full ROS 2 install:
 
-    ros2 launch cdpr_control cdpr_rescue.launch.py [params_file:=...] [record:=true]
+    ros2 launch cdpr_control cdpr_rescue.launch.py [mode:=sim|cell|hardware] \
+        [params_file:=...] [record:=true]
 
-Starts cdpr_sim_node, cdpr_force_node, cdpr_viz_node (markers for RViz/Foxglove) and the
-MCAP recorder with one params YAML (the paper's r = 2 rescue by default). On this pip-only
-machine `python -m cdpr_tools.demo` does the same without launch.
+mode sim (default): cdpr_sim_node, cdpr_force_node, cdpr_viz_node (markers for
+RViz/Foxglove) and the MCAP recorder with one params YAML (the paper's r = 2 rescue by
+default). mode cell: the same rescue on the ros2_control interface, the sim as the hardware
+stand-in (/joint_states, effort commands) and the force node on forward kinematics with its
+own break detector. mode hardware: no sim; the force node on a real cell's /joint_states,
+breaks from its detector and from drive faults on /cdpr/cable_break (docs/cell.md). On this
+pip-only machine `python -m cdpr_tools.demo [--cell]` does the same without launch.
 """
 
 from pathlib import Path
@@ -17,37 +22,72 @@ from launch.substitutions import LaunchConfiguration, PythonExpression
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 
+# Per mode: the sim's interface (hardware: no sim is started) and the force node's state and break sources.
+MODES = {
+    "sim": {"interface": "platform_state", "state_source": "platform_state", "break": "event"},
+    "cell": {"interface": "cell", "state_source": "joint_states", "break": "detector"},
+    "hardware": {"interface": "platform_state", "state_source": "joint_states", "break": "both"},
+}
+
+
+def _pick(key: str) -> PythonExpression:
+    """The MODES entry of the chosen mode, as a launch-time expression."""
+    table = {m: v[key] for m, v in MODES.items()}
+    return PythonExpression([repr(table), "['", LaunchConfiguration("mode"), "']"])
+
 
 def generate_launch_description() -> LaunchDescription:
     share = Path(get_package_share_directory("cdpr_control"))
     params = LaunchConfiguration("params_file")
-    # The sim holds until its listeners are matched: the force node, the viz node and, when
-    # recording, the recorder (the YAML's wait_for_subscribers counts force node + recorder,
-    # what the README's ros2 run lines start; the viz node must not stand in for the recorder).
+    mode = LaunchConfiguration("mode")
+    record = LaunchConfiguration("record")
+    # The sim holds until its listeners are matched (wait_for_subscribers): on its states the
+    # force node, the viz node and, when recording, the recorder; in cell mode on
+    # /joint_states the force node and the recorder (the viz node draws the ground truth).
     listeners = ParameterValue(
-        PythonExpression(["3 if '", LaunchConfiguration("record"), "'.lower() == 'true' else 2"]),
+        PythonExpression(
+            [
+                "(1 if '", mode, "' == 'cell' else 2) + (1 if '", record,
+                "'.lower() == 'true' else 0)",
+            ]
+        ),
         value_type=int,
-    )
+    )  # fmt: skip
+    with_sim = IfCondition(PythonExpression(["'", mode, "' != 'hardware'"]))
     return LaunchDescription(
         [
             DeclareLaunchArgument(
+                "mode",
+                default_value="sim",
+                choices=list(MODES),
+                description="sim: the README rescue; cell: the rescue on the ros2_control "
+                "interface (sim as the stand-in); hardware: a real cell, no sim",
+            ),
+            DeclareLaunchArgument(
                 "params_file",
                 default_value=str(share / "config" / "params" / "paper_r2_rescue.yaml"),
-                description="params YAML for the sim and force nodes",
+                description="params YAML for the nodes",
             ),
             DeclareLaunchArgument("record", default_value="true", description="run the recorder"),
             Node(
                 package="cdpr_control",
                 executable="sim_node",
                 name="cdpr_sim_node",
-                parameters=[params, {"wait_for_subscribers": listeners}],
+                parameters=[
+                    params,
+                    {"wait_for_subscribers": listeners, "interface": _pick("interface")},
+                ],
                 output="screen",
+                condition=with_sim,
             ),
             Node(
                 package="cdpr_control",
                 executable="force_node",
                 name="cdpr_force_node",
-                parameters=[params],
+                parameters=[
+                    params,
+                    {"state_source": _pick("state_source"), "break_source": _pick("break")},
+                ],
                 output="screen",
             ),
             Node(
@@ -56,6 +96,7 @@ def generate_launch_description() -> LaunchDescription:
                 name="cdpr_viz_node",
                 parameters=[params],
                 output="screen",
+                condition=with_sim,  # it draws the sim's PlatformState
             ),
             Node(
                 package="cdpr_control",
@@ -63,7 +104,7 @@ def generate_launch_description() -> LaunchDescription:
                 name="cdpr_recorder",
                 parameters=[params],
                 output="screen",
-                condition=IfCondition(LaunchConfiguration("record")),
+                condition=IfCondition(record),
             ),
         ]
     )
