@@ -22,7 +22,8 @@ from launch.substitutions import LaunchConfiguration, PythonExpression
 from launch_ros.actions import Node
 from launch_ros.parameter_descriptions import ParameterValue
 
-# Per mode: the sim's interface (hardware: no sim is started) and the force node's state and break sources.
+# Per mode: the sim's interface (hardware: no sim is started) and the force node's state
+# and break sources.
 MODES = {
     "sim": {"interface": "platform_state", "state_source": "platform_state", "break": "event"},
     "cell": {"interface": "cell", "state_source": "joint_states", "break": "detector"},
