@@ -33,175 +33,197 @@ enum { NOT_FOUND = -1, BAD_VALUES = -2, BAD_SIZES = -3 };
 
 static double clip(double x, double lo, double hi) { return x < lo ? lo : (x > hi ? hi : x); }
 
-/* Cyclic Jacobi eigen-decomposition of the symmetric n x n matrix S (destroyed):
- * S = V diag(lam) V^T, eigenvectors in the columns of V. Accurate to rounding for the
- * small, well-scaled Gram matrices here; numpy's eigh in the reference. */
-static void jacobi_eig(int n, double *S, double *V, double *lam) {
-    for (int i = 0; i < n * n; ++i) V[i] = 0.0;
-    for (int i = 0; i < n; ++i) V[i * n + i] = 1.0;
-    for (int sweep = 0; sweep < 64; ++sweep) {
-        double off = 0.0, diag = 0.0;
-        for (int p = 0; p < n; ++p) {
-            diag += S[p * n + p] * S[p * n + p];
-            for (int q = p + 1; q < n; ++q) off += S[p * n + q] * S[p * n + q];
+/* Householder QR of the m x n matrix X = A restricted to some cables (m >= n): X = Q R,
+ * Q = H_0 ... H_{n-1}, H_j = I - beta_j v_j v_j^T (v_j in X's column j, rows j..m-1), R's
+ * strict upper part in X, its diagonal in rd. Solves with it carry an error ~eps cond(A^T),
+ * the normal equations' (A^T A)^-1 ~eps cond(A^T)^2 (issue #16: 1e-6 N at cond 5e3). */
+typedef struct {
+    double X[MAXM * MAXN]; /* X[c * n + j] */
+    double beta[MAXN], rd[MAXN];
+    int m, n, ok; /* ok: every |R_jj| > 0 */
+} qr_t;
+
+/* QR of the columns idx[0..m-1] of A^T (AT: n x m_at, row-major); idx NULL: all columns. */
+static void qr_factor(int n, int m, const double *AT, int m_at, const int *idx, qr_t *q) {
+    q->m = m, q->n = n, q->ok = m >= n;
+    for (int c = 0; c < m; ++c) {
+        int col = idx ? idx[c] : c;
+        for (int j = 0; j < n; ++j) q->X[c * n + j] = AT[j * m_at + col];
+    }
+    for (int j = 0; j < n && j < m; ++j) {
+        double big = 0.0, s = 0.0;
+        for (int c = j; c < m; ++c) big = fabs(q->X[c * n + j]) > big ? fabs(q->X[c * n + j]) : big;
+        if (big == 0.0) {
+            q->beta[j] = 0.0, q->rd[j] = 0.0, q->ok = 0;
+            continue;
         }
-        if (off <= 1e-34 * diag || off == 0.0) break;
-        for (int p = 0; p < n; ++p) {
-            for (int q = p + 1; q < n; ++q) {
-                double apq = S[p * n + q];
-                if (apq == 0.0) continue;
-                double theta = (S[q * n + q] - S[p * n + p]) / (2.0 * apq);
-                double t = (theta >= 0.0 ? 1.0 : -1.0) / (fabs(theta) + sqrt(theta * theta + 1.0));
-                double c = 1.0 / sqrt(t * t + 1.0), s = t * c;
-                for (int k = 0; k < n; ++k) { /* S J */
-                    double skp = S[k * n + p], skq = S[k * n + q];
-                    S[k * n + p] = c * skp - s * skq;
-                    S[k * n + q] = s * skp + c * skq;
-                }
-                for (int k = 0; k < n; ++k) { /* J^T (S J) */
-                    double spk = S[p * n + k], sqk = S[q * n + k];
-                    S[p * n + k] = c * spk - s * sqk;
-                    S[q * n + k] = s * spk + c * sqk;
-                }
-                for (int k = 0; k < n; ++k) {
-                    double vkp = V[k * n + p], vkq = V[k * n + q];
-                    V[k * n + p] = c * vkp - s * vkq;
-                    V[k * n + q] = s * vkp + c * vkq;
-                }
-            }
+        for (int c = j; c < m; ++c) s += (q->X[c * n + j] / big) * (q->X[c * n + j] / big);
+        double nrm = big * sqrt(s), x0 = q->X[j * n + j];
+        double alpha = x0 >= 0.0 ? -nrm : nrm;
+        q->X[j * n + j] = x0 - alpha; /* v_j, |v|^2 = 2 nrm (nrm + |x0|) */
+        q->beta[j] = 1.0 / (nrm * (nrm + fabs(x0)));
+        q->rd[j] = alpha;
+        for (int k = j + 1; k < n; ++k) {
+            double d = 0.0;
+            for (int c = j; c < m; ++c) d += q->X[c * n + j] * q->X[c * n + k];
+            d *= q->beta[j];
+            for (int c = j; c < m; ++c) q->X[c * n + k] -= d * q->X[c * n + j];
         }
     }
-    for (int i = 0; i < n; ++i) lam[i] = S[i * n + i];
 }
 
-/* The Gram factor of solution_space.gram_factor: (A^T A)^+ (Gp, n x n), a square-root
- * form Wh (rank x n, Wh^T Wh = Gp, used for corner distances) and the rank of A^T. */
+/* x <- Q x (x of length m) */
+static void qr_apply_q(const qr_t *q, double *x) {
+    for (int j = q->n - 1; j >= 0; --j) {
+        double d = 0.0;
+        for (int c = j; c < q->m; ++c) d += q->X[c * q->n + j] * x[c];
+        d *= q->beta[j];
+        for (int c = j; c < q->m; ++c) x[c] -= d * q->X[c * q->n + j];
+    }
+}
+
+/* f = (A^T)^+ v = Q R^-T v (the least-norm solution of A^T f = v), length m; needs ok. */
+static void qr_pinv_apply(const qr_t *q, const double *v, double *f) {
+    const int n = q->n;
+    for (int i = 0; i < n; ++i) { /* R^T z = v, forward substitution */
+        double s = v[i];
+        for (int k = 0; k < i; ++k) s -= q->X[k * n + i] * f[k];
+        f[i] = s / q->rd[i];
+    }
+    for (int c = n; c < q->m; ++c) f[c] = 0.0;
+    qr_apply_q(q, f);
+}
+
+/* Hestenes one-sided Jacobi on the columns of the n x k matrix M (row-major, destroyed):
+ * M J = U diag(sigma), so M's columns end as sigma_j u_j (u_j its left singular vectors).
+ * Accurate singular values for the rank test (not the squares of an eigen-decomposition). */
+static void one_sided_jacobi(int n, int k, double *M) {
+    for (int sweep = 0; sweep < 64; ++sweep) {
+        int rotated = 0;
+        for (int p = 0; p < k; ++p)
+            for (int q = p + 1; q < k; ++q) {
+                double a = 0.0, b = 0.0, gam = 0.0;
+                for (int i = 0; i < n; ++i) {
+                    double x = M[i * k + p], y = M[i * k + q];
+                    a += x * x, b += y * y, gam += x * y;
+                }
+                if (gam == 0.0 || fabs(gam) <= 1e-15 * sqrt(a * b)) continue;
+                rotated = 1;
+                double zeta = (b - a) / (2.0 * gam);
+                double t = (zeta >= 0.0 ? 1.0 : -1.0) / (fabs(zeta) + sqrt(1.0 + zeta * zeta));
+                double c = 1.0 / sqrt(1.0 + t * t), s = c * t;
+                for (int i = 0; i < n; ++i) {
+                    double x = M[i * k + p], y = M[i * k + q];
+                    M[i * k + p] = c * x - s * y;
+                    M[i * k + q] = s * x + c * y;
+                }
+            }
+        if (!rotated) break;
+    }
+}
+
+/* The factor of a cycle (solution_space.gram_factor): the QR of A, the rank of A^T and a
+ * square-root form Wh (rank x n, Wh^T Wh = (A^T A)^+) for the corner distances. */
 typedef struct {
-    double Gp[MAXN * MAXN];
+    qr_t qr;
     double Wh[MAXN * MAXN];
     int rank;
 } gram_t;
 
-/* G = L L^T; Linv = L^-1 (lower triangular), Gp = G^-1 = Linv^T Linv. 0: not positive. */
-static int cholesky_inverse(int n, const double *G, double *Linv, double *Gp) {
-    double L[MAXN * MAXN];
-    for (int j = 0; j < n; ++j)
-        for (int i = j; i < n; ++i) {
-            double s = G[i * n + j];
-            for (int k = 0; k < j; ++k) s -= L[i * n + k] * L[j * n + k];
-            if (i == j) {
-                if (!(s > 0.0)) return 0;
-                L[j * n + j] = sqrt(s);
-            } else {
-                L[i * n + j] = s / L[j * n + j];
+/* Rank test of the reference: sigma_min > rank_tol sigma_max. The common, well-conditioned
+ * case is decided by the QR: sigma_min / sigma_max >= 1 / (|R|_F |R^-1|_F), and then
+ * Wh = R^-T. Anything closer (or m < n, or a zero column of R) gets the singular values by
+ * one-sided Jacobi (on R^T, else on A^T itself) and Wh = diag(1/sigma) U^T of the kept ones. */
+static void gram_factor(int n, int m, const double *A, double rank_tol, gram_t *g) {
+    qr_t *q = &g->qr;
+    qr_factor(n, m, A, m, NULL, q);
+    if (q->ok) {
+        double Ri[MAXN * MAXN], nR = 0.0, nRi = 0.0; /* R^-1, upper triangular */
+        for (int j = n - 1; j >= 0; --j) {
+            for (int i = n - 1; i >= 0; --i) {
+                if (i > j) {
+                    Ri[i * n + j] = 0.0;
+                    continue;
+                }
+                double s = i == j ? 1.0 : 0.0;
+                for (int k = i + 1; k <= j; ++k) s -= q->X[i * n + k] * Ri[k * n + j];
+                Ri[i * n + j] = s / q->rd[i];
             }
         }
-    for (int j = 0; j < n; ++j) {
-        for (int i = 0; i < j; ++i) Linv[i * n + j] = 0.0;
-        Linv[j * n + j] = 1.0 / L[j * n + j];
-        for (int i = j + 1; i < n; ++i) {
-            double s = 0.0;
-            for (int k = j; k < i; ++k) s -= L[i * n + k] * Linv[k * n + j];
-            Linv[i * n + j] = s / L[i * n + i];
+        for (int i = 0; i < n; ++i) {
+            nR += q->rd[i] * q->rd[i];
+            for (int j = i + 1; j < n; ++j) nR += q->X[i * n + j] * q->X[i * n + j];
+            for (int j = i; j < n; ++j) nRi += Ri[i * n + j] * Ri[i * n + j];
         }
-    }
-    for (int i = 0; i < n; ++i)
-        for (int j = i; j < n; ++j) {
-            double s = 0.0;
-            for (int k = j; k < n; ++k) s += Linv[k * n + i] * Linv[k * n + j];
-            Gp[i * n + j] = Gp[j * n + i] = s;
-        }
-    return 1;
-}
-
-/* Rank test of the reference: lambda_min > rank_tol^2 lambda_max (lambda = sigma^2). The
- * common, well-conditioned case is decided by a Cholesky factorisation: with the Frobenius
- * norms, lambda_min / lambda_max >= 1 / (|G|_F |G^-1|_F), so a pose clearly inside the
- * threshold needs no eigen-decomposition; anything closer (or singular) gets the Jacobi
- * eigen-decomposition and the pseudo-inverse of the reference. */
-static void gram_factor(int n, int m, const double *A, double rank_tol, gram_t *g) {
-    double S[MAXN * MAXN], Q[MAXN * MAXN], lam[MAXN], nG = 0.0, nGi = 0.0;
-    for (int i = 0; i < n; ++i)
-        for (int j = i; j < n; ++j) {
-            double s = 0.0;
-            for (int c = 0; c < m; ++c) s += A[i * m + c] * A[j * m + c];
-            S[i * n + j] = S[j * n + i] = s;
-        }
-    if (cholesky_inverse(n, S, g->Wh, g->Gp)) {
-        for (int i = 0; i < n * n; ++i) {
-            nG += S[i] * S[i];
-            nGi += g->Gp[i] * g->Gp[i];
-        }
-        if (1.0 > rank_tol * rank_tol * sqrt(nG * nGi)) {
+        if (1.0 > rank_tol * sqrt(nR * nRi)) {
+            for (int i = 0; i < n; ++i)
+                for (int j = 0; j < n; ++j) g->Wh[i * n + j] = Ri[j * n + i]; /* R^-T */
             g->rank = n;
             return;
         }
     }
-    jacobi_eig(n, S, Q, lam);
-    double lmax = lam[0];
-    for (int i = 1; i < n; ++i)
-        if (lam[i] > lmax) lmax = lam[i];
-    double floor = rank_tol * rank_tol * lmax; /* lambda = sigma^2 */
+    double M[MAXN * MAXM];
+    int k;
+    if (q->ok) { /* M = R^T (n x n): A^T = R^T Q^T has the same left singular vectors */
+        k = n;
+        for (int i = 0; i < n; ++i)
+            for (int j = 0; j < n; ++j) M[i * n + j] = j > i ? 0.0 : (j == i ? q->rd[i] : q->X[j * n + i]);
+    } else {
+        k = m;
+        memcpy(M, A, (size_t)(n * m) * sizeof *M);
+    }
+    one_sided_jacobi(n, k, M);
+    double sig[MAXM], smax = 0.0;
+    for (int j = 0; j < k; ++j) {
+        double s = 0.0;
+        for (int i = 0; i < n; ++i) s += M[i * k + j] * M[i * k + j];
+        sig[j] = sqrt(s);
+        smax = sig[j] > smax ? sig[j] : smax;
+    }
     g->rank = 0;
-    memset(g->Gp, 0, sizeof g->Gp);
-    for (int k = 0; k < n; ++k) {
-        if (!(lmax > 0.0 && lam[k] > floor)) continue;
-        double inv = 1.0 / lam[k], isq = 1.0 / sqrt(lam[k]);
-        for (int i = 0; i < n; ++i) {
-            g->Wh[g->rank * n + i] = Q[i * n + k] * isq;
-            for (int j = 0; j < n; ++j) g->Gp[i * n + j] += Q[i * n + k] * Q[j * n + k] * inv;
-        }
+    for (int j = 0; j < k; ++j) {
+        if (!(smax > 0.0 && sig[j] > rank_tol * smax) || g->rank >= n) continue;
+        double inv2 = 1.0 / (sig[j] * sig[j]); /* u_j / sigma_j = column / sigma_j^2 */
+        for (int i = 0; i < n; ++i) g->Wh[g->rank * n + i] = M[i * k + j] * inv2;
         g->rank++;
     }
-}
-
-/* y = Gp v */
-static void gmul(int n, const double *Gp, const double *v, double *y) {
-    for (int i = 0; i < n; ++i) {
-        double s = 0.0;
-        for (int j = 0; j < n; ++j) s += Gp[i * n + j] * v[j];
-        y[i] = s;
-    }
+    if (g->rank < n) q->ok = 0; /* the feasible methods need rank n */
 }
 
 /* f0 = -A^{+T} w (eq. 5). */
-static void min_norm_forces(int n, int m, const double *A, const double *w, const double *Gp,
-                            double *f0) {
-    double y[MAXN];
-    gmul(n, Gp, w, y);
-    for (int c = 0; c < m; ++c) {
-        double s = 0.0;
-        for (int r = 0; r < n; ++r) s += A[r * m + c] * y[r];
-        f0[c] = -s;
-    }
+static void min_norm_forces(int n, const double *w, const gram_t *g, double *f0) {
+    double v[MAXN];
+    for (int r = 0; r < n; ++r) v[r] = -w[r];
+    qr_pinv_apply(&g->qr, v, f0);
 }
 
 /* closed_form.improved_closed_form (Pott 2013): fix the most violated cable at its bound,
- * downdate (A^T A)^-1 by Sherman-Morrison, repeat; at most r + 1 passes. */
+ * move it to the wrench side and solve again on the free cables (a fresh QR of them: at
+ * most r + 1 passes; a Sherman-Morrison downdate of (A^T A)^-1 would be normal equations). */
 static int improved_closed_form(int n, int m, const double *A, const double *w,
                                 const double *lo, const double *hi, const gram_t *g,
                                 double f_tol, double *f) {
     if (g->rank < n) return 0;
-    double Gp[MAXN * MAXN], weff[MAXN], v[MAXN], y[MAXN], fF[MAXM];
+    double weff[MAXN], v[MAXN], fF[MAXM];
     int freeidx[MAXM], nf = m;
-    memcpy(Gp, g->Gp, sizeof Gp);
+    qr_t qf;
+    const qr_t *q = &g->qr;
     memcpy(weff, w, (size_t)n * sizeof *w);
     for (int c = 0; c < m; ++c) freeidx[c] = c;
     for (int it = 0; it < m - n + 1; ++it) {
-        memcpy(v, weff, (size_t)n * sizeof *v);
+        /* f_F = f_m - A_F^{+T} (w_eff + A_F^T f_m) */
+        for (int r = 0; r < n; ++r) v[r] = weff[r];
         for (int j = 0; j < nf; ++j) {
             int c = freeidx[j];
             double fm = 0.5 * (lo[c] + hi[c]);
             for (int r = 0; r < n; ++r) v[r] += A[r * m + c] * fm;
         }
-        gmul(n, Gp, v, y);
+        qr_pinv_apply(q, v, fF);
         int kbest = 0, at_low = 0;
         double vbest = -INFINITY;
         for (int j = 0; j < nf; ++j) {
             int c = freeidx[j];
-            double s = 0.0;
-            for (int r = 0; r < n; ++r) s += A[r * m + c] * y[r];
-            fF[j] = 0.5 * (lo[c] + hi[c]) - s;
+            fF[j] = 0.5 * (lo[c] + hi[c]) - fF[j];
             double low = lo[c] - fF[j], high = fF[j] - hi[c];
             double viol = low > high ? low : high;
             if (viol > vbest) { /* first maximum, as numpy's argmax */
@@ -216,49 +238,34 @@ static int improved_closed_form(int n, int m, const double *A, const double *w,
         }
         if (nf <= n) return 0;
         int k = freeidx[kbest];
-        double bound = at_low ? lo[k] : hi[k], a[MAXN], Ga[MAXN], aGa = 0.0;
-        for (int r = 0; r < n; ++r) a[r] = A[r * m + k];
-        gmul(n, Gp, a, Ga);
-        for (int r = 0; r < n; ++r) aGa += a[r] * Ga[r];
-        double denom = 1.0 - aGa;
-        if (denom <= 1e-12) return 0; /* the remaining cables would lose rank */
-        for (int i = 0; i < n; ++i)
-            for (int j = 0; j < n; ++j) Gp[i * n + j] += Ga[i] * Ga[j] / denom;
+        double bound = at_low ? lo[k] : hi[k];
         f[k] = bound;
-        for (int r = 0; r < n; ++r) weff[r] += a[r] * bound;
+        for (int r = 0; r < n; ++r) weff[r] += A[r * m + k] * bound;
         for (int j = kbest; j < nf - 1; ++j) freeidx[j] = freeidx[j + 1];
         nf--;
+        qr_factor(n, nf, A, m, freeidx, &qf);
+        double rmax = 0.0, rmin = INFINITY;
+        for (int j = 0; j < n; ++j) {
+            double a = fabs(qf.rd[j]);
+            rmax = a > rmax ? a : rmax, rmin = a < rmin ? a : rmin;
+        }
+        if (!qf.ok || rmin <= 1e-6 * rmax) return 0; /* the remaining cables would lose rank */
+        q = &qf;
     }
     return 0;
 }
 
 /* puncture.puncture_r1: S is the line f0 + lambda h; the box cuts it to [lambda_lo,
- * lambda_hi] (eq. 9) and the point nearest f0 is the puncture point. h is taken as the
- * column of the kernel projector I - A (A^T A)^-1 A^T with the largest diagonal
- * (>= 1/m, so it never cancels); the reference uses cofactors; both span ker A^T. */
-static int puncture_r1(int n, int m, const double *A, const double *f0, const double *lo,
-                       const double *hi, const gram_t *g, double f_tol, double *f) {
-    double B[MAXN * MAXM], h[MAXM];
-    for (int i = 0; i < n; ++i)
-        for (int c = 0; c < m; ++c) {
-            double s = 0.0;
-            for (int j = 0; j < n; ++j) s += g->Gp[i * n + j] * A[j * m + c];
-            B[i * m + c] = s; /* (A^T A)^-1 A^T */
-        }
-    int k = 0;
-    double pmax = -INFINITY;
-    for (int c = 0; c < m; ++c) {
-        double s = 0.0;
-        for (int r = 0; r < n; ++r) s += A[r * m + c] * B[r * m + c];
-        if (1.0 - s > pmax) pmax = 1.0 - s, k = c;
-    }
+ * lambda_hi] (eq. 9) and the point nearest f0 is the puncture point. h = Q e_n, the last
+ * column of the full Q of A's QR: a unit vector spanning ker A^T (the reference uses
+ * cofactors; both span it). */
+static int puncture_r1(int n, int m, const double *f0, const double *lo, const double *hi,
+                       const gram_t *g, double f_tol, double *f) {
+    double h[MAXM];
+    for (int c = 0; c < m; ++c) h[c] = c == n ? 1.0 : 0.0;
+    qr_apply_q(&g->qr, h);
     double hmax = 0.0;
-    for (int c = 0; c < m; ++c) {
-        double s = 0.0;
-        for (int r = 0; r < n; ++r) s += A[r * m + c] * B[r * m + k];
-        h[c] = (c == k ? 1.0 : 0.0) - s;
-        if (fabs(h[c]) > hmax) hmax = fabs(h[c]);
-    }
+    for (int c = 0; c < m; ++c) hmax = fabs(h[c]) > hmax ? fabs(h[c]) : hmax;
     double lam_lo = -INFINITY, lam_hi = INFINITY;
     for (int c = 0; c < m; ++c) {
         if (fabs(h[c]) > 1e-12 * hmax) {
@@ -302,7 +309,7 @@ static int puncture(int n, int m, const double *A, const double *w, const double
                     const double *hi, const gram_t *g, double f_tol, double *f) {
     if (g->rank < n) return 0;
     double f0[MAXM], fin[MAXM];
-    min_norm_forces(n, m, A, w, g->Gp, f0);
+    min_norm_forces(n, w, g, f0);
     int inside = 1;
     for (int c = 0; c < m; ++c)
         if (f0[c] < lo[c] - f_tol || f0[c] > hi[c] + f_tol) inside = 0;
@@ -312,7 +319,7 @@ static int puncture(int n, int m, const double *A, const double *w, const double
     }
     int r = m - n;
     if (r <= 0) return 0;
-    if (r == 1) return puncture_r1(n, m, A, f0, lo, hi, g, f_tol, f);
+    if (r == 1) return puncture_r1(n, m, f0, lo, hi, g, f_tol, f);
     if (!improved_closed_form(n, m, A, w, lo, hi, g, f_tol, fin)) return 0;
     enter_box(m, f0, fin, lo, hi, f);
     return 1;
@@ -448,7 +455,7 @@ static int exact_fallback(int n, int m, const double *A, const double *w, const 
                           const double *hi, const gram_t *g, double f_tol, double *f) {
     double v[MAXM], f0[MAXM];
     if (!feasible_vertex(n, m, A, w, lo, hi, f_tol, v)) return 0;
-    min_norm_forces(n, m, A, w, g->Gp, f0);
+    min_norm_forces(n, w, g, f0);
     enter_box(m, f0, v, lo, hi, f);
     return 1;
 }
