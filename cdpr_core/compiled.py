@@ -25,6 +25,7 @@ __all__ = [
     "CompiledController",
     "CompiledFk",
     "CompiledKernel",
+    "CompiledMargin",
     "KernelMode",
     "bind",
     "keeping_the_gil",
@@ -122,6 +123,8 @@ def bind(lib: ctypes.CDLL) -> ctypes.CDLL:
     lib.cdpr_wrench.restype = ctypes.c_int
     lib.cdpr_fk.argtypes = [ctypes.c_void_p]
     lib.cdpr_fk.restype = ctypes.c_int
+    lib.cdpr_wfw_margin.argtypes = [ctypes.c_void_p]
+    lib.cdpr_wfw_margin.restype = ctypes.c_double
     return lib
 
 
@@ -208,6 +211,47 @@ class CompiledKernel:
     @property
     def rank(self) -> int:
         return self._problem.rank
+
+
+class _Margin(ctypes.Structure):
+    """csrc/controller.c cdpr_margin_t (same field order and types)."""
+
+    _fields_ = [
+        ("n", ctypes.c_int),
+        ("m_all", ctypes.c_int),
+        ("m", ctypes.c_int),
+        ("AT_all", _vp),
+        ("w", _vp),
+        ("idx", _vp),
+        ("lo", _vp),
+        ("hi", _vp),
+        ("margin", _d),
+    ]
+
+
+class CompiledMargin:
+    """The blend's WFW margin (transfer.wfw_margin, csrc/controller.c cdpr_wfw_margin) on a
+    CompiledKernel's loaded A^T and w and its active cables' limits.
+
+    :meth:`margin` returns mu [N]; when the pre-check proves mu >= ``margin`` it returns
+    ``margin`` itself (the blend weight is 0 either way); -inf at rank < n.
+    """
+
+    def __init__(self, kernel: CompiledKernel, margin: float) -> None:
+        lib, why = load()
+        if lib is None:
+            raise RuntimeError(why)
+        pr = kernel._problem
+        self._kernel = kernel  # keeps the buffers alive
+        self._struct = _Margin(
+            pr.n, pr.m_all, pr.m, pr.AT_all, pr.w, pr.idx, pr.lo, pr.hi, float(margin)
+        )
+        self._ref = ctypes.addressof(self._struct)
+        self._fn = lib.cdpr_wfw_margin
+
+    def margin(self) -> float:
+        """mu [N] of the kernel's loaded problem. # called from the 2 kHz tick"""
+        return self._fn(self._ref)
 
 
 class _Robot(ctypes.Structure):

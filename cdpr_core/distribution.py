@@ -30,7 +30,7 @@ from .nearest_corner import (
 from .puncture import puncture_from_factor, puncture_parameter
 from .slack_qp import SlackQP
 from .solution_space import GramFactor, gram_factor, min_norm_forces
-from .transfer import ForceRateLimiter
+from .transfer import ForceRateLimiter, blend_weight, facet_subsets, wfw_margin
 
 __all__ = [
     "Backend",
@@ -104,6 +104,12 @@ class DistributorConfig:
         cable (cdpr_core.transfer); 0 disables it. A broken cable goes to 0 N at once.
     period : the time between two compute calls [s] (the rate limit's step is
         max_force_rate * period).
+    blend_margin : width M [N] of the band inside the WFW over which the feasible method's
+        forces are blended into the nearest corner's (cdpr_core.transfer): at a capacity
+        margin mu < M the output is (1 - beta) f_feas + beta f_NC, beta = 1 on the boundary,
+        0 at mu >= M, so the switch to the nearest corner has no step. 0 disables it; it
+        must stay below half of the smallest force range. AUTO only (the slack QP of
+        AUTO_QP meets the feasible side by itself).
     """
 
     method: Method = Method.AUTO
@@ -118,6 +124,7 @@ class DistributorConfig:
     exact_fallback: bool = True
     max_force_rate: float = 0.0
     period: float = 5e-4
+    blend_margin: float = 0.0
 
 
 @dataclass(slots=True)
@@ -322,7 +329,19 @@ class ForceDistributor:
             raise InputError(
                 f"max_force_rate must be >= 0 N/s and period > 0 s, got {rate!r}, {period!r}"
             )
+        bm = config.blend_margin
+        if isinstance(bm, bool) or not (isinstance(bm, numbers.Real) and math.isfinite(bm)):
+            raise InputError(f"blend_margin must be a finite number of N, got {bm!r}")
+        half = 0.5 * float((self._hi - self._lo).min())
+        if not 0.0 <= bm < half:
+            raise InputError(
+                f"blend_margin must be >= 0 N and below half the smallest force range "
+                f"({half:g} N: the band must fit inside the box), got {bm!r}"
+            )
+        old = self._limiter if hasattr(self, "_limiter") else None
         self._limiter = ForceRateLimiter(rate * period) if rate > 0 else None
+        if old is not None and self._limiter is not None:
+            self._limiter.seed(old.prev)  # a new rate keeps the history
         self.config = replace(
             config,
             method=Method(config.method),
@@ -383,7 +402,19 @@ class ForceDistributor:
             d1 = _weights(cfg.D1, self.n, "D1")
             d2 = _weights(cfg.D2, self.m, "D2")[idx]
             self._qp = SlackQP(self.n, idx.size, d1, d2)
+        self._blend_on = (
+            cfg.blend_margin > 0.0
+            and cfg.method is Method.AUTO
+            and self.n <= idx.size <= 20
+            and cfg.blend_margin < 0.5 * float((self._hi_a - self._lo_a).min())
+        )
+        self._subsets = facet_subsets(self.n, idx.size) if self._blend_on else None
         self._kernel = self._make_kernel()
+        self._cmargin = (
+            _compiled.CompiledMargin(self._kernel, cfg.blend_margin)
+            if self._blend_on and self._kernel is not None
+            else None
+        )
         self._kernel_mode = _KERNEL_MODE.get(cfg.method, _compiled.KernelMode.AUTO)
         self._AT_shape, self._w_shape = (self.n, self.m), (self.n,)
 
@@ -432,6 +463,24 @@ class ForceDistributor:
         if self._limiter is not None:
             self._limiter.reset()
 
+    def seed_rate_limit(self, forces: ArrayLike | None) -> None:
+        """Take ``forces`` (m,) [N] as the previous call's output (None: forget): a new
+        distributor swapped in for this one, or the replay of a recorded run, continues the
+        rate limit from there instead of letting its first call step freely."""
+        if self._limiter is None:
+            return
+        if forces is not None:
+            forces = np.asarray(forces, dtype=float)
+            if forces.shape != (self.m,) or not np.all(np.isfinite(forces)):
+                raise InputError(f"rate-limit seed must be {self.m} finite forces [N]")
+        self._limiter.seed(forces)
+
+    @property
+    def last_forces(self) -> FloatArray | None:
+        """The rate limiter's previous output [N] (None: limiter off or no call yet)."""
+        prev = None if self._limiter is None else self._limiter.prev
+        return None if prev is None else prev.copy()
+
     def _limited(
         self, res: DistributionResult, AT: FloatArray, w: FloatArray
     ) -> DistributionResult:
@@ -467,14 +516,40 @@ class ForceDistributor:
             f = self._feasible(A, w, fac)
             if f is None:
                 f, producer = self._exact(A, w, fac), Producer.FEASIBILITY_LP
+        beta = 0.0
         if f is not None:
             met, status = True, "ok"
+            if self._blend_on and fac.rank == self.n:
+                beta = self._blend_beta(A, w, fac)
+                if beta > 0.0:
+                    f = self._blended(f, self._nearest_corner(A, w, fac), beta)
+                    met, status = False, "ok, blended"
         else:
             met = False
             f, producer, status = self._outside(A, w, fac, self._infeasible_status(fac.rank))
         forces[self._idx] = f
         residual = A @ f + w
-        return DistributionResult(forces, producer, met, residual, status, fac.rank)
+        res = DistributionResult(forces, producer, met, residual, status, fac.rank)
+        if beta > 0.0:
+            res.extra["blend"] = beta
+        return res
+
+    def _blend_beta(self, A: FloatArray, w: FloatArray, fac: GramFactor) -> float:
+        """The nearest corner's blend weight beta at this wrench (numpy; transfer.py).
+
+        # called from the 2 kHz tick, after the feasible method succeeded
+        """
+        M, lo, hi = self.config.blend_margin, self._lo_a, self._hi_a
+        half = 0.5 * (hi - lo)
+        e = -w - A @ (0.5 * (lo + hi))
+        d = A.T @ (fac.G_pinv @ e)  # the point of S nearest the box centre, minus the centre
+        if np.all(np.abs(d) <= (1.0 - M / float(half.min())) * half):
+            return 0.0  # mu >= M: no blend (and no normals needed)
+        return blend_weight(wfw_margin(A, w, lo, hi, self._subsets), M)
+
+    def _blended(self, f: FloatArray, f_nc: FloatArray, beta: float) -> FloatArray:
+        # called from the 2 kHz tick: both ends are in the box, so is the blend
+        return np.clip(f + beta * (f_nc - f), self._lo_a, self._hi_a)
 
     @property
     def kernel(self) -> _compiled.CompiledKernel | None:
@@ -510,6 +585,10 @@ class ForceDistributor:
         if code >= 0:
             producer, rank = _PRODUCERS[code], k.rank
             met = producer is not Producer.NEAREST_CORNER
+            if met and self._cmargin is not None and rank == self.n:
+                beta = blend_weight(self._cmargin.margin(), self.config.blend_margin)
+                if beta > 0.0:
+                    return self._blend_compiled(producer, beta)
             status = "ok" if met else self._infeasible_status(rank)
             return DistributionResult(
                 k.forces.copy(), producer, met, k.residual.copy(), status, rank
@@ -524,6 +603,23 @@ class ForceDistributor:
         forces = np.zeros(self.m)
         forces[self._idx] = f
         return DistributionResult(forces, producer, False, A @ f + w, status, k.rank)
+
+    def _blend_compiled(self, producer: Producer, beta: float) -> DistributionResult:
+        """The blend on the compiled path: the kernel's nearest corner on the same buffers.
+
+        # called from the 2 kHz tick, within blend_margin of the WFW boundary
+        """
+        k, idx = self._kernel, self._idx
+        f = k.forces[idx].copy()
+        k.run_loaded(_compiled.KernelMode.NEAREST_CORNER)
+        forces = np.zeros(self.m)
+        forces[idx] = self._blended(f, k.forces[idx], beta)
+        A = k.AT if self._all_active else k.AT[:, idx]
+        res = DistributionResult(
+            forces, producer, False, A @ forces[idx] + k.w, "ok, blended", k.rank
+        )
+        res.extra["blend"] = beta
+        return res
 
     def _exact(self, A: FloatArray, w: FloatArray, fac: GramFactor) -> FloatArray | None:
         """The exact feasibility test: None when the wrench is infeasible; else the point

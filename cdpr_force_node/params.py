@@ -20,6 +20,7 @@ from cdpr_core.distribution import (
 )
 from cdpr_core.errors import CdprError
 from cdpr_core.robot import RobotModel
+from cdpr_core.transfer import BLEND_MARGIN, MAX_FORCE_RATE
 from cdpr_core.wrench import FieldGains
 from cdpr_ros_common.ros_params import check_value
 
@@ -78,6 +79,7 @@ class ForceParams:
                 exact_fallback=bool(v.get("exact_fallback", False)),
                 max_force_rate=float(v.get("max_force_rate", 0.0)),
                 period=1.0 / float(v["control_rate"]),
+                blend_margin=float(v.get("blend_margin", 0.0)),
             ),
             f_min=float(v["f_min"]),
             f_max=float(v["f_max"]),
@@ -171,10 +173,14 @@ def _spec():  # built lazily so the maths package does not import rclpy at impor
         S("exact_fallback", "bool", True, "when the feasible method finds nothing, an exact "
           "LP feasibility test decides before the outside method runs (a feasible wrench "
           "then gets method feasibility_lp)"),
-        S("max_force_rate", "double", 0.0, "force-rate limit on every intact "
+        S("max_force_rate", "double", MAX_FORCE_RATE, "force-rate limit on every intact "
           "cable after the method, per computed setpoint (step = max_force_rate / "
           "control_rate), always inside [f_min, f_max]; a broken cable goes to 0 at once; "
-          "0: off (recommended: 2000, docs/results.md 5d)", unit="N/s", low=0.0, high=1.0e9),
+          "0: off (docs/results.md 5d)", unit="N/s", low=0.0, high=1.0e9),
+        S("blend_margin", "double", BLEND_MARGIN, "method auto: width of the band inside "
+          "the WFW (capacity margin, cdpr_core/transfer.py) over which the feasible forces "
+          "blend into the nearest corner's, so the two meet at the boundary; must be below "
+          "(f_max - f_min) / 2; 0: off (docs/results.md 5d)", unit="N", low=0.0, high=1.0e6),
         S("backend", "string", "auto", "who computes the distribution: 'compiled' (the C "
           "kernel, csrc/distribute.c), 'numpy' (the reference modules), 'auto' (compiled when "
           "built and the robot fits: n <= 6, m <= 20)", choices=BACKENDS),

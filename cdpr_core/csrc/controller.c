@@ -153,3 +153,155 @@ int cdpr_wrench(const cdpr_robot_t *r, const double *x, const double *xd, double
     desired_wrench(r, x, xd, w);
     return WRENCH_OK;
 }
+
+/*
+ * ---- The blend's WFW margin (issue #16): cdpr_core.transfer.wfw_margin, compiled ----
+ * Separate from distribute.c on purpose: it runs after the kernel (cdpr_run) and reads the
+ * same buffers. mu = kappa min_i delta_i [N], 1 - kappa = max_u |u^T e| / sum_i delta_i
+ * |a_i^T u| over the normals u of every n-1 active columns of A^T (hyperplane shifting),
+ * e = -w - A^T f_m. A pre-check skips the normals when the point of S nearest the box
+ * centre (f_m + A^T+ e) is already inside the box shrunk by margin / min delta: mu is then
+ * >= margin and reported as margin (the blend weight is 0 either way).
+ */
+#define MG_MAXN 6
+#define MG_MAXM 20
+
+typedef struct {
+    int n, m_all, m;
+    const double *AT_all; /* n x m_all */
+    const double *w;      /* n */
+    const int *idx;       /* m active cables */
+    const double *lo, *hi;
+    double margin; /* [N] the blend margin */
+} cdpr_margin_t;
+
+/* det of the k x k row-major M (destroyed), Gauss with partial pivoting. */
+static double det_small(int k, double *M) {
+    double det = 1.0;
+    for (int c = 0; c < k; ++c) {
+        int pr = c;
+        for (int r = c + 1; r < k; ++r)
+            if (fabs(M[r * k + c]) > fabs(M[pr * k + c])) pr = r;
+        if (M[pr * k + c] == 0.0) return 0.0;
+        if (pr != c) {
+            for (int q = 0; q < k; ++q) {
+                double t = M[c * k + q];
+                M[c * k + q] = M[pr * k + q], M[pr * k + q] = t;
+            }
+            det = -det;
+        }
+        det *= M[c * k + c];
+        for (int r = c + 1; r < k; ++r) {
+            double f = M[r * k + c] / M[c * k + c];
+            for (int q = c; q < k; ++q) M[r * k + q] -= f * M[c * k + q];
+        }
+    }
+    return det;
+}
+
+/* Solve the n x n S y = e in place (Gauss, partial pivoting); 0 when singular. */
+static int solve_small(int n, double *S, double *e) {
+    for (int c = 0; c < n; ++c) {
+        int pr = c;
+        for (int r = c + 1; r < n; ++r)
+            if (fabs(S[r * n + c]) > fabs(S[pr * n + c])) pr = r;
+        if (!(fabs(S[pr * n + c]) > 0.0)) return 0;
+        if (pr != c) {
+            for (int q = 0; q < n; ++q) {
+                double t = S[c * n + q];
+                S[c * n + q] = S[pr * n + q], S[pr * n + q] = t;
+            }
+            double t = e[c];
+            e[c] = e[pr], e[pr] = t;
+        }
+        for (int r = c + 1; r < n; ++r) {
+            double f = S[r * n + c] / S[c * n + c];
+            for (int q = c; q < n; ++q) S[r * n + q] -= f * S[c * n + q];
+            e[r] -= f * e[c];
+        }
+    }
+    for (int c = n - 1; c >= 0; --c) {
+        double s = e[c];
+        for (int q = c + 1; q < n; ++q) s -= S[c * n + q] * e[q];
+        e[c] = s / S[c * n + c];
+    }
+    return 1;
+}
+
+/* mu [N] (see above); -INFINITY when A^T has no facet normal (rank < n) or bad sizes. */
+double cdpr_wfw_margin(const cdpr_margin_t *P) {
+    const int n = P->n, m = P->m, k = n - 1;
+    if (n < 1 || n > MG_MAXN || m < 1 || m > MG_MAXM || m > P->m_all || m < k) return -INFINITY;
+    double A[MG_MAXN * MG_MAXM], half[MG_MAXM], e[MG_MAXN], hmin = INFINITY;
+    for (int c = 0; c < m; ++c) {
+        half[c] = 0.5 * (P->hi[c] - P->lo[c]);
+        hmin = half[c] < hmin ? half[c] : hmin;
+    }
+    for (int r = 0; r < n; ++r) {
+        double s = -P->w[r];
+        for (int c = 0; c < m; ++c) {
+            A[r * m + c] = P->AT_all[r * P->m_all + P->idx[c]];
+            s -= A[r * m + c] * 0.5 * (P->lo[c] + P->hi[c]);
+        }
+        e[r] = s;
+    }
+    /* pre-check: d = A^T+ e, the nearest point of S to the centre is f_m + d */
+    double S[MG_MAXN * MG_MAXN], y[MG_MAXN];
+    for (int i = 0; i < n; ++i) {
+        y[i] = e[i];
+        for (int j = 0; j < n; ++j) {
+            double s = 0.0;
+            for (int c = 0; c < m; ++c) s += A[i * m + c] * A[j * m + c];
+            S[i * n + j] = s;
+        }
+    }
+    if (P->margin > 0.0 && P->margin < hmin && solve_small(n, S, y)) {
+        const double room = 1.0 - P->margin / hmin;
+        int inside = 1;
+        for (int c = 0; c < m && inside; ++c) {
+            double d = 0.0;
+            for (int r = 0; r < n; ++r) d += A[r * m + c] * y[r];
+            if (!(fabs(d) <= room * half[c])) inside = 0;
+        }
+        if (inside) return P->margin;
+    }
+    int sub[MG_MAXN];
+    for (int j = 0; j < k; ++j) sub[j] = j;
+    double rho = -1.0;
+    for (;;) {
+        double u[MG_MAXN];
+        if (n == 1) {
+            u[0] = 1.0;
+        } else {
+            for (int q = 0; q < n; ++q) { /* (-1)^q det(M without row q), M[r][j] = A[r][sub[j]] */
+                double Mq[(MG_MAXN - 1) * (MG_MAXN - 1)];
+                for (int r = 0, rr = 0; r < n; ++r) {
+                    if (r == q) continue;
+                    for (int j = 0; j < k; ++j) Mq[rr * k + j] = A[r * m + sub[j]];
+                    ++rr;
+                }
+                const double dq = det_small(k, Mq);
+                u[q] = (q & 1) ? -dq : dq;
+            }
+        }
+        double den = 0.0, num = 0.0;
+        for (int c = 0; c < m; ++c) {
+            double s = 0.0;
+            for (int r = 0; r < n; ++r) s += u[r] * A[r * m + c];
+            den += half[c] * fabs(s);
+        }
+        for (int r = 0; r < n; ++r) num += u[r] * e[r];
+        if (den > 0.0 && isfinite(den)) {
+            const double ratio = fabs(num) / den;
+            rho = ratio > rho ? ratio : rho;
+        }
+        /* next (n-1)-subset of 0..m-1 in lexicographic order */
+        int j = k - 1;
+        while (j >= 0 && sub[j] == m - k + j) --j;
+        if (j < 0) break;
+        ++sub[j];
+        for (int q = j + 1; q < k; ++q) sub[q] = sub[q - 1] + 1;
+    }
+    if (rho < 0.0) return -INFINITY;
+    return (1.0 - rho) * hmin;
+}

@@ -14,7 +14,8 @@ required)::
     method: auto                       # auto | auto_qp | nearest_corner | slack_qp
     feasible_method: puncture          # puncture | improved_closed_form
     p: 20                              # nearest-corner exponent (eq. 12)
-    max_force_rate: 2000               # force-rate limit [N/s] (step: rate * dt); 0: off (default)
+    max_force_rate: 2000               # force-rate limit [N/s] (step: rate * dt); 0: off; default 3000
+    blend_margin: 10                   # WFW blend band [N] (cdpr_core/transfer.py); 0: off; default 10
     exact_fallback: true               # exact LP feasibility test when puncture misses
     gains: {zeta: 400, rho0: 0.2, Dp: 110}   # eq. 14/15 (+ zeta_rot, rho0_rot, Dp_rot)
     qp: {D1: 1.0, D2: 0.001}           # slack-QP weights (eq. 10)
@@ -45,6 +46,7 @@ from cdpr_core.distribution import FeasibleMethod, Method
 from cdpr_core.errors import ConfigError
 from cdpr_core.robot import RobotModel, load_robot, read_yaml
 from cdpr_core.wrench import FieldGains
+from cdpr_core.transfer import BLEND_MARGIN, MAX_FORCE_RATE
 
 __all__ = [
     "REPO_ROOT",
@@ -70,6 +72,7 @@ _KEYS = {
     "feasible_method",
     "p",
     "max_force_rate",
+    "blend_margin",
     "exact_fallback",
     "gains",
     "qp",
@@ -114,7 +117,8 @@ class Scenario:
     method: Method = Method.AUTO
     feasible_method: FeasibleMethod = FeasibleMethod.PUNCTURE
     p: float = 20.0
-    max_force_rate: float = 0.0
+    max_force_rate: float = MAX_FORCE_RATE
+    blend_margin: float = BLEND_MARGIN
     exact_fallback: bool = True
     gains: FieldGains = field(default_factory=FieldGains)
     D1: float = 1.0
@@ -200,7 +204,8 @@ def scenario_from_dict(
             FeasibleMethod, data.get("feasible_method", "puncture"), "feasible_method"
         ),
         p=_positive(data.get("p", 20.0), "p"),
-        max_force_rate=_rate(data.get("max_force_rate", 0.0)),
+        max_force_rate=_rate(data.get("max_force_rate", MAX_FORCE_RATE)),
+        blend_margin=_nonneg(data.get("blend_margin", BLEND_MARGIN), "blend_margin", "N"),
         exact_fallback=_flag(data.get("exact_fallback", True), "exact_fallback"),
         gains=_gains(data.get("gains") or {}),
         D1=_positive(_mapping(data.get("qp") or {}, "qp", {"D1", "D2"}).get("D1", 1.0), "qp.D1"),
@@ -293,6 +298,13 @@ def _rate(value: Any) -> float:
     v = _number(value, "max_force_rate")
     if v < 0.0:
         raise ConfigError(f"'max_force_rate' must be >= 0 N/s (0: off), got {value!r}")
+    return v
+
+
+def _nonneg(value: Any, key: str, unit: str) -> float:
+    v = _number(value, key)
+    if v < 0.0:
+        raise ConfigError(f"'{key}' must be >= 0 {unit} (0: off), got {value!r}")
     return v
 
 

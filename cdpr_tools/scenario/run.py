@@ -62,6 +62,7 @@ def make_distributor(scenario: Scenario) -> ForceDistributor:
         exact_fallback=scenario.exact_fallback,
         max_force_rate=scenario.max_force_rate,
         period=scenario.dt,
+        blend_margin=scenario.blend_margin,
     )
     return ForceDistributor(robot.n, robot.f_min, robot.f_max, cfg)
 

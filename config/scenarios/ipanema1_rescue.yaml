@@ -15,7 +15,8 @@ break: {time: 0.0, cable: 0}
 method: auto
 feasible_method: puncture
 p: 20
-max_force_rate: 0   # the paper's method: no force-rate limit (bench/switches.py compares)
+max_force_rate: 0   # the paper's method: no force-rate limit and no blend
+blend_margin: 0     # (bench/switches.py compares; the defaults are 3000 N/s and 10 N)
 gains: {zeta: 2500.0, rho0: 0.2, Dp: 500.0, zeta_rot: 20.0, rho0_rot: 0.2, Dp_rot: 4.0}
 duration: 4.0
 dt: 0.001

@@ -11,7 +11,8 @@ break: {time: 0.0, cable: 1}
 method: auto_qp
 feasible_method: puncture
 p: 20
-max_force_rate: 0   # the paper's method: no force-rate limit (bench/switches.py compares)
+max_force_rate: 0   # the paper's method: no force-rate limit and no blend
+blend_margin: 0     # (bench/switches.py compares; the defaults are 3000 N/s and 10 N)
 gains: {zeta: 400.0, rho0: 0.2, Dp: 110.0}
 duration: 3.0
 dt: 0.001
