@@ -615,6 +615,9 @@ class ForceNode(Node):
         if snap is not self._active:
             if snap.params.stale_timeout != self._active.params.stale_timeout:
                 self._set_freshness(snap.params.stale_timeout)
+            # bumpless across a parameter change: the new rate limit starts from the forces
+            # the old distributor produced last (cdpr_core/transfer.py)
+            snap.distributor.seed_rate_limit(self._active.distributor.last_forces)
             self._active = snap
             self._cache = None
         if state is not None and state[4]:

@@ -97,14 +97,71 @@ def _generations(rec: Recording, overrides: Mapping[str, Any]) -> list[dict[str,
     return values
 
 
+@dataclass
+class _Prior:
+    """What the node's force-rate limiter had seen before cycle k (max_force_rate > 0):
+    the forces it last produced (``seed``: the setpoint of the last cycle that was not a
+    hold) and the recorded states the node computed in between whose setpoints were lost
+    (``gap``, oldest first). With them each cycle replays from the recording itself, so a
+    lost state, a lost setpoint, a hold or a candidate tried twice cannot shift the
+    limiter's history. ``cache``: (state_ns, distributor, gains generation, result) of the
+    last cycle: the node reuses a result for the same state and snapshot."""
+
+    seed: FloatArray | None = None
+    gap: tuple[int, ...] = ()
+    cache: tuple | None = None
+
+
 def _step(
-    rec: Recording, dist: ForceDistributor, params: ForceParams, k: int, kind: str
+    rec: Recording,
+    dist: ForceDistributor,
+    params: ForceParams,
+    k: int,
+    kind: str,
+    prior: _Prior | None = None,
+    gains_gen: int = -1,
 ) -> tuple[DistributionResult, FloatArray]:
     if kind == "held":
         w = np.zeros(rec.robot.n)
         return safe_hold(dist, w, "held (as recorded)"), w
-    x, xd, _ = rec.states[rec.cycles[k].state_ns]
+    c = rec.cycles[k]
+    if prior is not None:
+        ca = prior.cache
+        if ca is not None and ca[0] == c.state_ns and ca[1] is dist and ca[2] == gains_gen:
+            return ca[3]  # the node's cache: same state, same snapshot, same forces
+        if params.config.max_force_rate > 0:
+            dist.seed_rate_limit(prior.seed)
+            for ns in prior.gap:
+                x, xd, _ = rec.states[ns]
+                controller_step(rec.robot, dist, x, xd, params.goal_pose, params.gains)
+    x, xd, _ = rec.states[c.state_ns]
     return controller_step(rec.robot, dist, x, xd, params.goal_pose, params.gains)
+
+
+def _prior(
+    rec: Recording, k: int, j: int | None, own: FloatArray | None, state_keys: NDArray[np.int_]
+) -> _Prior:
+    """The limiter's history before cycle k, j the last cycle before it that was not a hold;
+    ``own``: this pass's forces (a what-if seeds from its own past, the faithful pass from
+    the recording)."""
+    if j is None:
+        return _Prior()
+    prev, c, before = rec.cycles[j], rec.cycles[k], rec.cycles[k - 1]
+    seed = prev.forces
+    if own is not None:  # a what-if: its own last forces (a lost state has none: skip it)
+        i = j
+        while i >= 0 and not (rec.cycles[i].held is False and np.all(np.isfinite(own[i]))):
+            i -= 1
+        seed = own[i] if i >= 0 else None
+    if seed is None:
+        return _Prior()
+    gap: tuple[int, ...] = ()
+    # setpoints lost just before k: the node computed the states after the last one seen
+    since = max(before.state_ns, prev.state_ns)
+    if c.cycle > before.cycle + 1 and since and c.state_ns > since:
+        a, b = np.searchsorted(state_keys, [since, c.state_ns], side="right")
+        gap = tuple(int(ns) for ns in state_keys[a:b] if ns != c.state_ns)
+    return _Prior(np.array(seed, dtype=float), gap)
 
 
 def _matches(res: DistributionResult, w: FloatArray, c: Cycle, tol: float) -> bool:
@@ -153,6 +210,8 @@ def reevaluate(
     forced = [False] * len(rec.changes)
     g = 0  # generation of the distributor in use
     dist = make_distributor(robot, params[0], set(removal[0]) if removal else set())
+    state_keys = np.array(sorted(rec.states), dtype=np.int64)
+    last, cache = None, None  # the last cycle that was not a hold; the node's result cache
     t_start = time.perf_counter()
     for k, c in enumerate(cycles):
         kind = "held" if c.held else ("computed" if c.state_ns in rec.states else "no_state")
@@ -161,21 +220,30 @@ def reevaluate(
         for i in sorted(removed):
             if dist.active[i]:
                 dist.remove_cable(i)
+                cache = None
+        prior = _prior(rec, k, last, None if align else forces, state_keys)
+        prior.cache = cache
         gg, done = g, None
         if align:
             due = sum(1 for ch in rec.changes if ch.stamp_ns < c.stamp_ns)
             if due > g and kind != "no_state":
                 g, gg, dist, fresh[k], done = _align(
-                    rec, params, g, due, dist, k, kind, removed, switch, forced, tol, max_delay_s
-                )
+                    rec, params, g, due, dist, k, kind, removed, switch, forced, tol,
+                    max_delay_s, prior,
+                )  # fmt: skip
         else:
             gd, gg = int(schedule.dist_gen[k]), int(schedule.gains_gen[k])
             if schedule.fresh[k]:
                 dist, g = make_distributor(robot, params[gd], set(removed)), gd
         g_gain[k], g_dist[k] = gg, g
+        if kind != "held":
+            last = k
         if kind == "no_state":
+            cache = None
             continue
-        res, w = done if done is not None else _step(rec, dist, params[gg], k, kind)
+        res, w = done if done is not None else _step(rec, dist, params[gg], k, kind, prior, gg)
+        if kind == "computed":
+            cache = (c.state_ns, dist, gg, (res, w))
         forces[k], method[k], wrench[k], residual[k] = res.forces, res.producer, w, res.residual
         active[k] = dist.active
     eval_s = time.perf_counter() - t_start
@@ -184,7 +252,7 @@ def reevaluate(
     return WhatIf(forces, method, wrench, residual, active, kinds, schedule, eval_s, values)
 
 
-def _align(rec, params, g, due, dist, k, kind, removed, switch, forced, tol, max_delay_s):
+def _align(rec, params, g, due, dist, k, kind, removed, switch, forced, tol, max_delay_s, prior):
     """Decide which generation the node used at cycle k, with recorded changes g..due-1 due.
 
     Returns (distributor generation, gains generation, distributor, fresh, (result, w)).
@@ -199,27 +267,27 @@ def _align(rec, params, g, due, dist, k, kind, removed, switch, forced, tol, max
 
     for h in range(due, g, -1):  # newest first: a tie goes to the new parameters
         cand = make_distributor(robot, params[h], set(removed))
-        done = _step(rec, cand, params[h], k, kind)
+        done = _step(rec, cand, params[h], k, kind, prior, h)
         if _matches(*done, c, tol):
             take(h)
             return h, h, cand, True, done
-    done = _step(rec, dist, params[g], k, kind)  # old parameters, the node's distributor
+    done = _step(rec, dist, params[g], k, kind, prior, g)  # old parameters, node's distributor
     if _matches(*done, c, tol):
         return g, g, dist, False, done
     # the node's swap race: new distributor with the old gains, or the reverse (the old
     # distributor has been stepped once already: exact unless its slack QP is in use)
     cand = make_distributor(robot, params[due], set(removed))
-    mixed = _step(rec, cand, params[g], k, kind)
+    mixed = _step(rec, cand, params[g], k, kind, prior, g)
     if _matches(*mixed, c, tol):
         take(due)
         return due, g, cand, True, mixed
-    mixed = _step(rec, dist, params[due], k, kind)
+    mixed = _step(rec, dist, params[due], k, kind, prior, due)
     if _matches(*mixed, c, tol):
         return g, due, dist, False, mixed
     if (c.stamp_ns - rec.changes[g].stamp_ns) * 1e-9 > max_delay_s:
         take(due, True)
         cand = make_distributor(robot, params[due], set(removed))
-        return due, due, cand, True, _step(rec, cand, params[due], k, kind)
+        return due, due, cand, True, _step(rec, cand, params[due], k, kind, prior, due)
     return g, g, dist, False, done
 
 
@@ -268,7 +336,9 @@ def spikes(
             continue
         c, prev = rec.cycles[k], int(before[-1])
         old = make_distributor(rec.robot, params[j], set(removal[k]))
-        old_res, _ = _step(rec, old, params[j], k, "computed")
+        last = max((i for i in range(k) if res.kind[i] != "held"), default=None)
+        keys = np.array(sorted(rec.states), dtype=np.int64)
+        old_res, _ = _step(rec, old, params[j], k, "computed", _prior(rec, k, last, None, keys))
         item.update(
             t_s=(c.state_ns - rec.t0_ns) * 1e-9,
             previous_cycle=rec.cycles[prev].cycle,

@@ -93,11 +93,14 @@ def build_bag(path: Path) -> dict:
     dist = _dist(robot, params, broken)
     effective = {k: v for k, _, v in CHANGES}
     rows, records = [], []
+    limited = blended = 0  # cycles the default force-rate limit / WFW blend changed
     for k in range(N_CYCLES):
         if k in effective:  # the tick swaps in the distributor post_set built
             values = {**values, **effective[k]}
             params = ForceParams.from_values(values)
-            dist = _dist(robot, params, broken)
+            new = _dist(robot, params, broken)
+            new.seed_rate_limit(dist.last_forces)  # the node's swap keeps the rate history
+            dist = new
         if k == BREAK_CYCLE:
             sim = break_cable(sim, 1)
         state_ns = T0 + k * CYCLE_NS
@@ -130,6 +133,8 @@ def build_bag(path: Path) -> dict:
         if k != LOST_SETPOINT:
             rows.append((state_ns + 300_000, topics.SETPOINT.name, serialize_message(sp)))
         records.append(res.forces.copy())
+        limited += "rate_limited" in res.extra
+        blended += "blend" in res.extra
         if k not in NO_STATE:
             sim = euler_cromer_step(robot, sim, res.forces, 0.001)
     for k, delay, vals in CHANGES:  # event stamped before the post-set callback ran
@@ -151,7 +156,7 @@ def build_bag(path: Path) -> dict:
             bag.write(name, data, t)
         dump = yaml.safe_dump({"/cdpr_force_node": initial}, sort_keys=True)
         bag.add_metadata("cdpr_run", {"parameters": dump, "parameter_nodes_missing": ""})
-    return {"robot": robot, "forces": np.array(records)}
+    return {"robot": robot, "forces": np.array(records), "limited": limited, "blended": blended}
 
 
 @pytest.fixture(scope="module")
@@ -178,6 +183,9 @@ def test_without_overrides_reproduces_recorded_setpoints(synthetic) -> None:
     assert what_if is faithful
     cycles = [c.cycle for c in rec.cycles]
     assert LOST_SETPOINT not in cycles and len(cycles) == N_CYCLES - 1
+    # the run has the defaults' force-rate limit acting, so the replay must carry the
+    # limiter's history (issue #16)
+    assert info["limited"] > 10, info
     ok = [i for i, k in enumerate(faithful.kind) if k != "no_state"]
     expected = info["forces"][[cycles[i] for i in ok]]
     np.testing.assert_allclose(faithful.forces[ok], expected, rtol=0, atol=1e-12)
@@ -202,7 +210,9 @@ def test_overrides_equal_a_direct_core_call(synthetic) -> None:
         if c.cycle in effective:
             values = {**values, **effective[c.cycle], **over}
             params = ForceParams.from_values(values)
-            dist = _dist(robot, params, broken)
+            new = _dist(robot, params, broken)
+            new.seed_rate_limit(dist.last_forces)  # as the node's swap
+            dist = new
         if c.cycle >= BREAK_CYCLE and 1 not in broken:
             broken.add(1)
             dist.remove_cable(1)
@@ -211,6 +221,9 @@ def test_overrides_equal_a_direct_core_call(synthetic) -> None:
         if c.cycle in NO_STATE or c.cycle in STALE:
             f = safe_hold(dist, np.zeros(robot.n), "stale").forces
         else:
+            if c.cycle == LOST_SETPOINT + 1:  # the node computed the lost setpoint's state too
+                x, xd, _ = rec.states[T0 + LOST_SETPOINT * CYCLE_NS]
+                controller_step(robot, dist, x, xd, params.goal_pose, params.gains)
             x, xd, _ = rec.states[c.state_ns]
             f = controller_step(robot, dist, x, xd, params.goal_pose, params.gains)[0].forces
         np.testing.assert_allclose(what_if.forces[i], f, rtol=0, atol=1e-12, err_msg=str(c.cycle))
@@ -225,7 +238,12 @@ def test_change_spike_equals_what_the_new_parameters_imply(synthetic) -> None:
     zeta = summary["spikes"][1]
     assert zeta["cycle"] == 70 and zeta["delay_cycles"] == 1
     assert zeta["extra_spike_N"] == pytest.approx(0.0, abs=1e-9)
-    assert zeta["param_jump_N"] > 0.0
+    # with the default force-rate limit both results are within one step of the same
+    # previous forces, so they differ by at most two steps
+    _, values = _r2_values()
+    step = values["max_force_rate"] / values["control_rate"]
+    assert step > 0.0
+    assert 0.0 <= zeta["param_jump_N"] <= 2.0 * step + 1e-9
 
 
 def test_cli_writes_bag_csv_png_and_prints_summary(synthetic, tmp_path, capsys) -> None:
