@@ -224,7 +224,7 @@ def test_distributor_rate_limit_bounds_the_step_and_recomputes_the_residual(back
 
 def test_r2_rescue_with_the_recommended_rate_limit_switches_without_a_jump():
     """docs/results.md: without the limit the NC -> puncture switch steps 57.7 N (26x its
-    neighbours); with the recommended limit (2000 N/s) every switch step is <= 2x its
+    neighbours); with the default limit (MAX_FORCE_RATE) every switch step is <= 2x its
     neighbours' median, and the rescue settles within +10 % of the unlimited time."""
     from dataclasses import replace
     from pathlib import Path

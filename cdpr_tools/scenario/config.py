@@ -14,8 +14,8 @@ required)::
     method: auto                       # auto | auto_qp | nearest_corner | slack_qp
     feasible_method: puncture          # puncture | improved_closed_form
     p: 20                              # nearest-corner exponent (eq. 12)
-    max_force_rate: 2000               # force-rate limit [N/s] (step: rate * dt); 0: off; default 3000
-    blend_margin: 10                   # WFW blend band [N] (cdpr_core/transfer.py); 0: off; default 10
+    max_force_rate: 3000               # force-rate limit [N/s] (step: rate * dt); 0: off
+    blend_margin: 10                   # WFW blend band [N] (cdpr_core/transfer.py); 0: off
     exact_fallback: true               # exact LP feasibility test when puncture misses
     gains: {zeta: 400, rho0: 0.2, Dp: 110}   # eq. 14/15 (+ zeta_rot, rho0_rot, Dp_rot)
     qp: {D1: 1.0, D2: 0.001}           # slack-QP weights (eq. 10)
@@ -45,8 +45,8 @@ from numpy.typing import NDArray
 from cdpr_core.distribution import FeasibleMethod, Method
 from cdpr_core.errors import ConfigError
 from cdpr_core.robot import RobotModel, load_robot, read_yaml
-from cdpr_core.wrench import FieldGains
 from cdpr_core.transfer import BLEND_MARGIN, MAX_FORCE_RATE
+from cdpr_core.wrench import FieldGains
 
 __all__ = [
     "REPO_ROOT",
