@@ -6,8 +6,12 @@ random 0..--max-wait s, SIGKILLs it, recovers the file with ``bagrecover``'s
 :func:`cdpr_tools.bag.recover` and measures how far before the kill the recovered data ends
 (kill wall time minus the last recovered log time). Goal: <= 0.3 s in every run, never an
 empty file (a kill right after "recording" included: the random wait starts at 0).
+``--hogs N`` runs N CPU-bound processes (``while True: pass``) beside the nodes, as the
+issue's load test does. A run whose recorder does not log "recording" within --start-timeout
+counts as failed (its log tail is printed) and the next run starts.
 
-Run: .venv/bin/python bench/bag_kill.py [--runs 20] [--max-wait 4] [--fsync] [--keep DIR]
+Run: .venv/bin/python bench/bag_kill.py [--runs 20] [--max-wait 4] [--hogs 2] [--fsync]
+     [--keep DIR]
 """
 
 from __future__ import annotations
@@ -17,6 +21,8 @@ import os
 import random
 import signal
 import statistics
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -35,7 +41,9 @@ def _wait_for(proc: NodeProcess, text: str, timeout: float) -> None:
         time.sleep(0.005)
 
 
-def one_run(k: int, domain: int, out: Path, max_wait: float, extra: list[str]) -> dict:
+def one_run(
+    k: int, domain: int, out: Path, max_wait: float, extra: list[str], start_timeout: float
+) -> dict:
     """Start, kill and recover one recording; returns its figures."""
     bag = out / f"kill_{k:02d}.mcap"
     rec = NodeProcess(
@@ -45,8 +53,10 @@ def one_run(k: int, domain: int, out: Path, max_wait: float, extra: list[str]) -
         domain,
         out / f"logs_{k:02d}",
     )  # fmt: skip
+    t0 = time.monotonic()
     try:
-        _wait_for(rec, "recording\n", 120.0)
+        _wait_for(rec, "recording\n", start_timeout)
+        t_start = time.monotonic() - t0
         time.sleep(random.uniform(0.0, max_wait))
         t_kill = time.time_ns()
         os.killpg(rec.proc.pid, signal.SIGKILL)
@@ -61,7 +71,14 @@ def one_run(k: int, domain: int, out: Path, max_wait: float, extra: list[str]) -
         n = r.message_count
         has_run = "cdpr_run" in r.metadata
     lag = (t_kill - end) / 1e9 if n else float("inf")
-    return {"size": size, "messages": n, "lag_s": lag, "cdpr_run": has_run, "report": report}
+    return {
+        "size": size,
+        "messages": n,
+        "lag_s": lag,
+        "cdpr_run": has_run,
+        "report": report,
+        "start_s": t_start,
+    }
 
 
 def main() -> int:
@@ -69,23 +86,41 @@ def main() -> int:
     ap.add_argument("--runs", type=int, default=20)
     ap.add_argument("--max-wait", type=float, default=4.0, metavar="SEC")
     ap.add_argument("--fsync", action="store_true", help="record with --fsync")
+    ap.add_argument("--hogs", type=int, default=0, help="CPU-bound processes beside the nodes")
+    ap.add_argument("--start-timeout", type=float, default=60.0, metavar="SEC")
     ap.add_argument("--keep", type=Path, help="keep bags and logs in DIR")
     args = ap.parse_args()
     out = args.keep or Path(tempfile.mkdtemp(prefix="bag_kill_"))
     out.mkdir(parents=True, exist_ok=True)
     domain = free_domain_id()
+    hogs = [
+        subprocess.Popen([sys.executable, "-c", "while True: pass"], start_new_session=True)
+        for _ in range(args.hogs)
+    ]
     base = ["--ros-args", "--params-file", str(PARAMS)]
     force = NodeProcess("force_node", base, domain, out)
     time.sleep(1.0)
     sim = NodeProcess("sim_node", [*base, "-p", "max_duration:=100000.0"], domain, out)
     lags: list[float] = []
+    failed = 0
     try:
         time.sleep(3.0)
         for k in range(args.runs):
-            r = one_run(k, domain, out, args.max_wait, ["--fsync"] if args.fsync else [])
+            extra = ["--fsync"] if args.fsync else []
+            try:
+                r = one_run(k, domain, out, args.max_wait, extra, args.start_timeout)
+            except RuntimeError as err:
+                failed += 1
+                log = Path(str(err).rsplit("log ", 1)[-1])
+                tail = log.read_text(errors="replace")[-1500:] if log.exists() else ""
+                print(f"run {k:2d}: FAILED: {err}\n{tail}", flush=True)
+                continue
+            good = r["size"] > 0 and r["messages"] > 0 and r["cdpr_run"]
+            failed += not good
             lags.append(r["lag_s"])
             print(
-                f"run {k:2d}: file {r['size']:9d} B, recovered {r['messages']:6d} messages, "
+                f"run {k:2d}: started in {r['start_s']:5.1f} s, file {r['size']:9d} B, "
+                f"recovered {r['messages']:6d} messages, "
                 f"cdpr_run {'yes' if r['cdpr_run'] else 'NO'}, "
                 f"ends {r['lag_s'] * 1e3:7.1f} ms before the kill",
                 flush=True,
@@ -93,13 +128,20 @@ def main() -> int:
     finally:
         sim.stop()
         force.stop()
+        for h in hogs:
+            h.kill()
+            h.wait(5)
     ok = sum(lag <= 0.3 for lag in lags)
+    if not lags:
+        print(f"bag_kill: no run measured ({failed} failed); files in {out}")
+        return 1
     print(
-        f"bag_kill: {len(lags)} kills, recovered data ends before the kill by "
-        f"median {statistics.median(lags) * 1e3:.1f} ms, max {max(lags) * 1e3:.1f} ms; "
-        f"{ok}/{len(lags)} within 0.3 s; load average {os.getloadavg()[0]:.1f}; files in {out}"
+        f"bag_kill: {len(lags)} kills ({failed} failed), {args.hogs} hogs, recovered data ends "
+        f"before the kill by median {statistics.median(lags) * 1e3:.1f} ms, "
+        f"max {max(lags) * 1e3:.1f} ms; {ok}/{args.runs} within 0.3 s; load average "
+        f"{os.getloadavg()[0]:.1f}; files in {out}"
     )
-    return 0 if ok == len(lags) else 1
+    return 0 if ok == args.runs and not failed else 1
 
 
 if __name__ == "__main__":

@@ -69,7 +69,7 @@ from cdpr_ros_common.config_errors import (
     init_or_report,
     report,
 )
-from cdpr_ros_common.realtime import pin_process
+from cdpr_ros_common.realtime import pin_process, set_fifo
 from cdpr_tools.bag import BagError, BagWriter, normalize_type_name
 from cdpr_tools.loss import COUNTED, GapCount, paired_missing
 from cdpr_tools.procs import split_ros_args
@@ -250,6 +250,12 @@ class Recorder(Node):
             self._stop_timer = self.create_timer(self.opts.duration, self._on_duration)
         if self.opts.cpu_affinity and (why := pin_process(self.opts.cpu_affinity)):
             self.get_logger().warning(f"cpu_affinity: {why}")
+        if self.opts.fifo_priority > 0 and "fifo_priority" not in set(argv_given):
+            # the ROS parameter: every thread there is now (executor, middleware); the
+            # --fifo-priority option has done it before rclpy.init
+            tids = [int(t) for t in os.listdir("/proc/self/task")]
+            if why := set_fifo(tids, self.opts.fifo_priority):
+                self.get_logger().warning(f"fifo_priority: {why}")
         self.get_logger().info(f"recording {len(self._sinks)} topics to {out}")
 
     # -- parameters -----------------------------------------------------------------------
@@ -262,6 +268,7 @@ class Recorder(Node):
             "duration": float(opts.duration),
             # unset (all CPUs) unless given: an empty list would have no parameter type
             "cpu_affinity": list(opts.cpu_affinity) or Parameter.Type.INTEGER_ARRAY,
+            "fifo_priority": int(opts.fifo_priority),
         }
         for name, default in declared.items():
             value = self.declare_parameter(name, default).value
@@ -345,7 +352,7 @@ class Recorder(Node):
         list_client, get_client = self._param_clients[target]
         deadline = time.monotonic() + timeout
         while not list_client.service_is_ready():
-            if time.monotonic() > deadline:
+            if time.monotonic() > deadline or self.done.done():
                 self._param_errors[target] = f"list_parameters not available within {timeout} s"
                 return
             executor.spin_once(timeout_sec=0.01)
@@ -355,7 +362,12 @@ class Recorder(Node):
             (get_client, None),
         ):
             future = client.call_async(request or GetParameters.Request(names=names))
-            executor.spin_until_future_complete(future, timeout_sec=timeout)
+            # Not spin_until_future_complete: the EventsExecutor's did not return for 50 s
+            # while a backlog of messages kept it busy (a recorder beside two CPU hogs never
+            # logged "recording"); spin_once takes one event and returns.
+            deadline = time.monotonic() + timeout
+            while not future.done() and time.monotonic() < deadline and not self.done.done():
+                executor.spin_once(timeout_sec=0.01)
             if not future.done():
                 client.remove_pending_request(future)
                 self._param_errors[target] = f"no answer within {timeout} s"
@@ -609,7 +621,7 @@ def build_parser() -> argparse.ArgumentParser:
         default=d.fifo_priority,
         metavar="PRIO",
         help="run the recorder (executor and DDS threads) SCHED_FIFO at PRIO, if allowed, so "
-        "a loaded machine cannot stall it [0=off]",
+        "a loaded machine cannot stall it (also the ROS parameter fifo_priority) [0=off]",
     )
     return p
 
@@ -661,8 +673,9 @@ def main(args: Sequence[str] | None = None) -> int:
             os.sched_setscheduler(0, os.SCHED_FIFO, os.sched_param(opts.fifo_priority))
         except (OSError, AttributeError) as err:
             print(f"recorder: SCHED_FIFO not allowed ({err}); normal priority", file=sys.stderr)
-    # SIGINT/SIGTERM raise KeyboardInterrupt in the main thread (its spins are bounded)
-    # instead of rclpy's handler shutting the context down: drain() still needs it.
+    # SIGINT/SIGTERM raise KeyboardInterrupt in the main thread until the node exists, then
+    # end the (bounded) spins, instead of rclpy's handler shutting the context down: drain()
+    # still needs it.
     rc = init_or_report(NODE_NAME, argv[:1] + ros, signal_handler_options=SignalHandlerOptions.NO)
     if rc:  # a params file rcl could not read or parse: exit 2, one line
         return rc
@@ -674,6 +687,16 @@ def main(args: Sequence[str] | None = None) -> int:
             node = Recorder(opts, argv_given=given)
         except NODE_CONFIG_ERRORS as err:  # a bad parameter: exit 2, one line
             return report(NODE_NAME, err, argv)
+        # From here a stop signal only ends the loop: a KeyboardInterrupt raised inside a
+        # callback could cut a chunk in half (mcap counts it, its index is never written:
+        # a SIGINT beside two CPU hogs lost 593 of 7609 setpoints from the file's index).
+        stopping = node
+
+        def _on_stop_signal(signum: int, _frame: object) -> None:
+            stopping.stop(signal.Signals(signum).name)
+
+        signal.signal(signal.SIGINT, _on_stop_signal)
+        signal.signal(signal.SIGTERM, _on_stop_signal)
         executor = _make_executor(node.opts.executor)
         executor.add_node(node)
         deadline = time.monotonic() + max(0.0, node.opts.discovery_wait)
