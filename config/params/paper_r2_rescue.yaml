@@ -54,3 +54,6 @@ cdpr_viz_node:                       # markers for RViz / Foxglove (config/foxgl
 cdpr_recorder:
   ros__parameters:
     cpu_affinity: [0]
+    fifo_priority: 20                # below the sim (30) and the force node (35, 40): beside two
+                                     # CPU hogs a normal-priority recorder lost 82 % of the
+                                     # setpoints, at 20 none (bench/bag_load.py)
