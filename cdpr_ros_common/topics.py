@@ -53,7 +53,10 @@ STREAM_QOS = _reliable(500)
 # with a recorder stopped by SIGSTOP: with 500, 0.4 s lost 315 setpoints; with 2000, 0.6 s
 # lost none of them. Not for the states: with a 2000-deep state writer too, bench/loop.py
 # gave a latency p50 of 103-130 instead of 77-95 us and 23-36 instead of 21-23 us per cycle
-# (6 runs; the cause is not traced).
+# (6 runs; the cause is not traced). Beside two CPU hogs (bench/bag_load.py) a SCHED_FIFO
+# recorder lost nothing with every writer at depth 5, 20, 100 or these; at normal priority
+# it lost 82 % at these depths (its executor too slow: no depth covers that), so the
+# recorder runs FIFO (rescue YAML) and the depths stay a budget for whole-process stalls.
 FAST_STREAM_QOS = _reliable(2000)
 # The real-time readers of a stream (the force node's states, the sim's setpoints) want the
 # newest sample and nothing else: best effort, keep last 16. They match the reliable writers,

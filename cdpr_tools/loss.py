@@ -142,8 +142,10 @@ COUNTED: dict[str, tuple[Callable[[bytes], int], int]] = {
 
 def paired_missing(received: int, setpoints: GapCount) -> int:
     """Arrays published one per setpoint (the effort commands) missing over the setpoint
-    cycles this recording spans: the span minus what came (>= 0; the first arrays of a
-    recording may match a cycle or two after the first setpoint's)."""
+    cycles this recording spans: the span minus what came (>= 0). It includes the cycles
+    before the effort reader matched, which may be later than the setpoint reader (beside
+    two CPU hogs: 0-10 cycles, i.e. <= 5 ms at 2 kHz, in 7 runs); nothing tells those apart
+    from arrays lost later but the content (``test_integration`` pairs them by value)."""
     if setpoints.received == 0:
         return 0
     span = setpoints.last - setpoints.first + 1

@@ -13,10 +13,14 @@ Subscribes *raw* (serialised CDR bytes, no deserialisation) to every topic of
 - Each channel is registered at its first message with the QoS profiles the publishers offer
   (``get_publishers_info_by_topic``, as rosbag2 records them); topics without messages are
   registered at close with their topics.py QoS, so every topic is in the bag.
-- Loss accounting: the setpoint's ``cycle``, the state's ``step`` and the effort array's
-  ``layout.data_offset`` (its setpoint's cycle) are read from the CDR bytes of each message
-  (:mod:`cdpr_tools.loss`); the final log line and a ``cdpr_loss`` metadata record say per
-  topic how many came and how many are missing between them.
+- Loss accounting: the setpoint's ``cycle`` and the state's ``step`` are read from the CDR
+  bytes of each message (:mod:`cdpr_tools.loss`), the effort arrays counted against the
+  setpoint cycles; the final log line and a ``cdpr_loss`` metadata record say per topic how
+  many came and how many are missing between them.
+- ``fifo_priority`` (parameter or ``--fifo-priority``): SCHED_FIFO for the whole process.
+  The rescue YAML sets 20: beside two CPU hogs a normal-priority recorder lost 82 % of the
+  setpoints (and its reliable readers' repair traffic slowed the force loop to ~1.1 kHz),
+  at 20 none (``bench/bag_load.py``, docs/performance.md).
 - A ``cdpr_run`` metadata record holds the parameters of ``/cdpr_force_node`` and
   ``/cdpr_sim_node`` (queried at start through the standard ListParameters/GetParameters
   services, retried while recording until each node answers or ``--param-wait`` passes, then
@@ -209,6 +213,14 @@ class Recorder(Node):
     def __init__(self, opts: RecorderOptions, *, argv_given: Sequence[str] = ()) -> None:
         super().__init__(NODE_NAME)
         self.opts = self._merge_ros_parameters(opts, set(argv_given))
+        if self.opts.fifo_priority > 0 and "fifo_priority" not in set(argv_given):
+            # The ROS parameter: every thread there is now (executor, middleware; threads
+            # created later inherit it), before the subscriptions match: at normal priority
+            # the middleware threads starved beside two CPU hogs and the writers' history
+            # overflowed during the start. The --fifo-priority option did it before init.
+            tids = [int(t) for t in os.listdir("/proc/self/task")]
+            if why := set_fifo(tids, self.opts.fifo_priority):
+                self.get_logger().warning(f"fifo_priority: {why}")
         out = (
             Path(self.opts.output)
             if self.opts.output
@@ -250,12 +262,6 @@ class Recorder(Node):
             self._stop_timer = self.create_timer(self.opts.duration, self._on_duration)
         if self.opts.cpu_affinity and (why := pin_process(self.opts.cpu_affinity)):
             self.get_logger().warning(f"cpu_affinity: {why}")
-        if self.opts.fifo_priority > 0 and "fifo_priority" not in set(argv_given):
-            # the ROS parameter: every thread there is now (executor, middleware); the
-            # --fifo-priority option has done it before rclpy.init
-            tids = [int(t) for t in os.listdir("/proc/self/task")]
-            if why := set_fifo(tids, self.opts.fifo_priority):
-                self.get_logger().warning(f"fifo_priority: {why}")
         self.get_logger().info(f"recording {len(self._sinks)} topics to {out}")
 
     # -- parameters -----------------------------------------------------------------------

@@ -10,6 +10,7 @@ from __future__ import annotations
 import math
 import os
 import signal
+import sys
 import time
 from collections.abc import Iterator
 from contextlib import contextmanager
@@ -140,14 +141,18 @@ def test_a_recorder_the_os_stalls_for_0_4_s_loses_nothing(ros_domain, tmp_path):
     _assert_no_gaps(steps, cycles)
 
 
-def test_recorder_beside_two_cpu_hogs_counts_its_losses(ros_domain, tmp_path):
-    """Two CPU-bound processes beside the three nodes (#17): the recorder's cdpr_loss record
-    agrees with the gaps of the recorded counters (decoded by mcap_ros2 here) and is printed.
-    Not asserted yet: that nothing is lost. Measured on the shared 2-core machine (load ~8
-    before the hogs), two runs: 55 % / 41 % of setpoints and 63 % / 15 % of states missing,
-    which the writers' depths of topics.py (2000 / 500) do not cover."""
+def test_recorder_beside_two_cpu_hogs_loses_nothing(ros_domain, tmp_path):
+    """Two CPU-bound processes beside the three nodes (#17): nothing is lost, and the
+    recorder's cdpr_loss record agrees with the counters decoded by mcap_ros2.
+
+    What holds it: the recorder runs SCHED_FIFO 20 (the params file's fifo_priority; below
+    the sim's stepping thread and the force node's loop), so no hog keeps its middleware
+    threads from acknowledging; topics.py's writers' depths are then far more than needed
+    (bench/bag_load.py, docs/performance.md: depth 5 lost nothing here, and a recorder at
+    normal priority lost 82 % of the setpoints at topics.py's 2000). Effort arrays carry no
+    counter: they are counted per range of 1000 setpoint cycles (the arrays the recorder
+    logged between the first setpoints of two ranges) and in total."""
     import subprocess
-    import sys
 
     from cdpr_tools.bag import BagReader
 
@@ -157,28 +162,66 @@ def test_recorder_beside_two_cpu_hogs_counts_its_losses(ros_domain, tmp_path):
         subprocess.Popen([sys.executable, "-c", "while True: pass"], start_new_session=True)
         for _ in range(2)
     ]
-    force = NodeProcess("force_node", base, ros_domain, tmp_path)
-    rec = NodeProcess("recorder", ["-o", str(bag), *base], ros_domain, tmp_path)
-    sim = NodeProcess("sim_node", [*base, "-p", "max_duration:=5.0"], ros_domain, tmp_path)
     try:
-        assert sim.wait(90.0) == 0, sim.log()[-2000:]
+        force = NodeProcess("force_node", base, ros_domain, tmp_path)
+        rec = NodeProcess("recorder", ["-o", str(bag), *base], ros_domain, tmp_path)
+        sim = NodeProcess("sim_node", [*base, "-p", "max_duration:=5.0"], ros_domain, tmp_path)
+        try:
+            assert sim.wait(90.0) == 0, sim.log()[-2000:]
+        finally:
+            for p in (sim, force, rec):
+                p.stop()
     finally:
-        for p in (sim, force, rec):
-            p.stop()
         for h in hogs:
             h.kill()
             h.wait(5)
-    steps, cycles = _counters(bag)
     with BagReader(bag) as r:
         loss = r.metadata["cdpr_loss"]
+    print(f"beside 2 CPU hogs: {loss}")
+    steps, cycles = _counters(bag)
     missing_steps = int(np.sum(np.diff(steps) - 1))
     missing_cycles = int(np.sum(np.diff(cycles) - 1))
-    print(f"beside 2 CPU hogs: {loss}")
     assert loss[topics.STATE.name].startswith(f"received {len(steps)}, missing {missing_steps} ")
     assert loss[topics.SETPOINT.name].startswith(
         f"received {len(cycles)}, missing {missing_cycles} "
     )
-    assert loss[topics.EFFORT_COMMANDS.name].startswith("received ")
+    assert len(steps) > 4000 and len(cycles) > 8000, (len(steps), len(cycles))
+    _assert_no_gaps(steps, cycles)
+    skew, efforts = _effort_alignment(bag)
+    # the effort reader may match a few cycles after the setpoint reader: those arrays
+    # were never sent to the recorder; every one after the first came
+    assert 0 <= skew <= 200, skew
+    assert 0 <= len(cycles) - skew - efforts <= 1, (len(cycles), skew, efforts)
+    assert loss[topics.EFFORT_COMMANDS.name] == (
+        f"received {efforts}, missing {len(cycles) - efforts} of the setpoint cycles recorded"
+    )
+
+
+def _effort_alignment(bag) -> tuple[int, int]:
+    """(k, n): the n effort arrays recorded are the commands of the setpoints k, k+1, ...
+    k+n-1 recorded (asserted): effort = g * forces with one gain g per cable (1 while
+    the joints are the cables), consecutive cycles, whatever order the recorder logged
+    the two streams in. The smallest such k."""
+    forces, efforts = [], []
+    with open(bag, "rb") as fh:
+        reader = make_reader(fh, decoder_factories=[DecoderFactory()])
+        for _, ch, _, msg in reader.iter_decoded_messages(
+            topics=[topics.SETPOINT.name, topics.EFFORT_COMMANDS.name]
+        ):
+            if ch.topic == topics.SETPOINT.name:
+                forces.append(np.asarray(msg.forces))
+            else:
+                efforts.append(np.asarray(msg.data))
+    f, e = np.asarray(forces), np.asarray(efforts)
+    assert len(e) and len(f) >= len(e), (len(f), len(e))
+    for k in range(len(f) - len(e) + 1):
+        fk = f[k : k + len(e)]
+        on = fk != 0.0
+        g = np.array([np.median(e[on[:, c], c] / fk[on[:, c], c]) if on[:, c].any() else 1.0
+                      for c in range(f.shape[1])])  # fmt: skip
+        if np.allclose(e, fk * g, rtol=1e-9, atol=1e-9):
+            return k, len(e)
+    raise AssertionError(f"the {len(e)} effort arrays are no run of the {len(f)} setpoints")
 
 
 @contextmanager
