@@ -463,6 +463,17 @@ class ForceDistributor:
         if self._limiter is not None:
             self._limiter.reset()
 
+    def set_rate_interval(self, dt: float) -> None:
+        """The time [s] the next calls' rate limit allows for (default: config.period), e.g.
+        transfer.rate_interval of the state stamps: the step is max_force_rate * dt.
+
+        # called from the 2 kHz tick
+        """
+        if self._limiter is not None:
+            if not (math.isfinite(dt) and dt > 0):
+                raise InputError(f"the rate interval must be finite and > 0 s, got {dt!r}")
+            self._limiter.step = self.config.max_force_rate * dt
+
     def seed_rate_limit(self, forces: ArrayLike | None) -> None:
         """Take ``forces`` (m,) [N] as the previous call's output (None: forget): a new
         distributor swapped in for this one, or the replay of a recorded run, continues the

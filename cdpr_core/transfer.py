@@ -46,6 +46,7 @@ __all__ = [
     "ForceRateLimiter",
     "blend_weight",
     "facet_subsets",
+    "rate_interval",
     "wfw_margin",
 ]
 
@@ -53,6 +54,22 @@ FloatArray = NDArray[np.float64]
 
 MAX_FORCE_RATE = 3000.0  # [N/s] the default limit (docs/results.md 5d)
 BLEND_MARGIN = 10.0  # [N] the default blend margin (docs/results.md 5d)
+
+
+def rate_interval(prev_ns: int | None, ns: int, period: float, max_periods: float = 20.0) -> float:
+    """The time [s] the force-rate limit allows between two computed setpoints: the
+    difference of the stamps of the states they were computed from, clamped to
+    [period, max_periods * period] (a loop faster than its state stream computes a new
+    setpoint only per new state, so a fixed step per loop period would halve the rate at a
+    1 kHz state and a 2 kHz loop; the clamp bounds the step after a gap or a stamp that
+    went back). No previous stamp: one period.
+
+    >>> rate_interval(1_000_000, 2_000_000, 5e-4), rate_interval(None, 5, 5e-4)
+    (0.001, 0.0005)
+    """
+    if prev_ns is None:
+        return period
+    return min(max((ns - prev_ns) * 1e-9, period), max_periods * period)
 
 
 def facet_subsets(n: int, m: int) -> NDArray[np.intp]:

@@ -30,6 +30,7 @@ from cdpr_core.controller import controller_step, guard_forces, safe_hold
 from cdpr_core.distribution import ForceDistributor, Producer
 from cdpr_core.errors import CdprError
 from cdpr_core.robot import RobotModel, load_robot, resolve_robot_file
+from cdpr_core.transfer import rate_interval
 from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
 from cdpr_ros_common import rt_io, topics
 from cdpr_ros_common.conditions import Condition
@@ -138,6 +139,7 @@ class ForceNode(Node):
         self._pending_breaks: list[tuple[int, str]] = []  # (cable, source), from callbacks
         # (x, x_dot, (stamp sec, nanosec), rx_monotonic, intact, source_time_ns)
         self.latest_state: tuple | None = None
+        self._rate_ns: int | None = None  # stamp of the last state a setpoint was computed from
         self._stats = LoopStats()
         # The 2 kHz loop sees each 1 kHz state twice: the forces of a state are computed once.
         self._cache: tuple | None = None
@@ -531,6 +533,9 @@ class ForceNode(Node):
         elif cache is not None and cache[0] is state and cache[1] is snap:
             res, w = cache[2], cache[3]  # same state, same snapshot: the same forces
         else:
+            ns = state[2][0] * 1_000_000_000 + state[2][1]  # the rate limit's time: stamps
+            dist.set_rate_interval(rate_interval(self._rate_ns, ns, 1.0 / params.control_rate))
+            self._rate_ns = ns
             res, w = controller_step(
                 self.robot, dist, state[0], state[1], params.goal_pose, params.gains
             )

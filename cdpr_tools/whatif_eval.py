@@ -19,6 +19,7 @@ from numpy.typing import NDArray
 
 from cdpr_core.controller import controller_step, safe_hold
 from cdpr_core.distribution import DistributionResult, ForceDistributor, Producer
+from cdpr_core.transfer import rate_interval
 from cdpr_force_node.params import ForceParams, make_distributor
 from cdpr_tools.whatif_recording import Cycle, Recording, check_values
 
@@ -110,6 +111,7 @@ class _Prior:
     seed: FloatArray | None = None
     gap: tuple[int, ...] = ()
     cache: tuple | None = None
+    seed_ns: int | None = None  # stamp of the state the seed was computed from
 
 
 def _step(
@@ -131,9 +133,13 @@ def _step(
             return ca[3]  # the node's cache: same state, same snapshot, same forces
         if params.config.max_force_rate > 0:
             dist.seed_rate_limit(prior.seed)
+            prev, period = prior.seed_ns, params.config.period
             for ns in prior.gap:
                 x, xd, _ = rec.states[ns]
+                dist.set_rate_interval(rate_interval(prev, ns, period))
                 controller_step(rec.robot, dist, x, xd, params.goal_pose, params.gains)
+                prev = ns
+            dist.set_rate_interval(rate_interval(prev, c.state_ns, period))
     x, xd, _ = rec.states[c.state_ns]
     return controller_step(rec.robot, dist, x, xd, params.goal_pose, params.gains)
 
@@ -147,12 +153,13 @@ def _prior(
     if j is None:
         return _Prior()
     prev, c, before = rec.cycles[j], rec.cycles[k], rec.cycles[k - 1]
-    seed = prev.forces
+    seed, seed_ns = prev.forces, prev.state_ns
     if own is not None:  # a what-if: its own last forces (a lost state has none: skip it)
         i = j
         while i >= 0 and not (rec.cycles[i].held is False and np.all(np.isfinite(own[i]))):
             i -= 1
         seed = own[i] if i >= 0 else None
+        seed_ns = rec.cycles[i].state_ns if i >= 0 else None
     if seed is None:
         return _Prior()
     gap: tuple[int, ...] = ()
@@ -161,7 +168,7 @@ def _prior(
     if c.cycle > before.cycle + 1 and since and c.state_ns > since:
         a, b = np.searchsorted(state_keys, [since, c.state_ns], side="right")
         gap = tuple(int(ns) for ns in state_keys[a:b] if ns != c.state_ns)
-    return _Prior(np.array(seed, dtype=float), gap)
+    return _Prior(np.array(seed, dtype=float), gap, None, seed_ns)
 
 
 def _matches(res: DistributionResult, w: FloatArray, c: Cycle, tol: float) -> bool:

@@ -33,6 +33,7 @@ from cdpr_core.distribution import ForceDistributor
 from cdpr_core.dynamics import break_cable, euler_cromer_step, initial_state
 from cdpr_core.errors import ConfigError
 from cdpr_core.robot import load_robot, resolve_robot_file
+from cdpr_core.transfer import rate_interval
 from cdpr_force_node.params import FORCE_PARAMS, ForceParams
 from cdpr_msgs.msg import PlatformState, WinchSetpoint
 from cdpr_ros_common import topics
@@ -94,6 +95,7 @@ def build_bag(path: Path) -> dict:
     effective = {k: v for k, _, v in CHANGES}
     rows, records = [], []
     limited = blended = 0  # cycles the default force-rate limit / WFW blend changed
+    last_ns = None  # stamp of the state the last setpoint was computed from
     for k in range(N_CYCLES):
         if k in effective:  # the tick swaps in the distributor post_set built
             values = {**values, **effective[k]}
@@ -116,7 +118,9 @@ def build_bag(path: Path) -> dict:
         if k in NO_STATE or k in STALE:
             w = np.zeros(robot.n)
             res = safe_hold(dist, w, "stale")
-        else:
+        else:  # the node's rate-limit interval: the state stamps' difference
+            dist.set_rate_interval(rate_interval(last_ns, state_ns, params.config.period))
+            last_ns = state_ns
             res, w = controller_step(robot, dist, sim.x, sim.x_dot, params.goal_pose, params.gains)
         sp = WinchSetpoint()
         _stamp(sp.header.stamp, state_ns + 200_000)
@@ -206,6 +210,7 @@ def test_overrides_equal_a_direct_core_call(synthetic) -> None:
     params = ForceParams.from_values(values)
     dist, broken = _dist(robot, params, set()), set()
     effective = {k: v for k, _, v in CHANGES}
+    last_ns = None
     for i, c in enumerate(rec.cycles):
         if c.cycle in effective:
             values = {**values, **effective[c.cycle], **over}
@@ -221,9 +226,15 @@ def test_overrides_equal_a_direct_core_call(synthetic) -> None:
         if c.cycle in NO_STATE or c.cycle in STALE:
             f = safe_hold(dist, np.zeros(robot.n), "stale").forces
         else:
+            period = params.config.period
             if c.cycle == LOST_SETPOINT + 1:  # the node computed the lost setpoint's state too
-                x, xd, _ = rec.states[T0 + LOST_SETPOINT * CYCLE_NS]
+                lost = T0 + LOST_SETPOINT * CYCLE_NS
+                x, xd, _ = rec.states[lost]
+                dist.set_rate_interval(rate_interval(last_ns, lost, period))
                 controller_step(robot, dist, x, xd, params.goal_pose, params.gains)
+                last_ns = lost
+            dist.set_rate_interval(rate_interval(last_ns, c.state_ns, period))
+            last_ns = c.state_ns
             x, xd, _ = rec.states[c.state_ns]
             f = controller_step(robot, dist, x, xd, params.goal_pose, params.gains)[0].forces
         np.testing.assert_allclose(what_if.forces[i], f, rtol=0, atol=1e-12, err_msg=str(c.cycle))
