@@ -174,8 +174,9 @@ def _spec():  # built lazily so the maths package does not import rclpy at impor
           "LP feasibility test decides before the outside method runs (a feasible wrench "
           "then gets method feasibility_lp)"),
         S("max_force_rate", "double", MAX_FORCE_RATE, "force-rate limit on every intact "
-          "cable after the method, per computed setpoint (step = max_force_rate / "
-          "control_rate), always inside [f_min, f_max]; a broken cable goes to 0 at once; "
+          "cable after the method, per computed setpoint (step = max_force_rate times the "
+          "stamp difference of the states two setpoints came from, clamped to 1..20 loop "
+          "periods), always inside [f_min, f_max]; a broken cable goes to 0 at once; "
           "0: off (docs/results.md 5d)", unit="N/s", low=0.0, high=1.0e9),
         S("blend_margin", "double", BLEND_MARGIN, "method auto: width of the band inside "
           "the WFW (capacity margin, cdpr_core/transfer.py) over which the feasible forces "
