@@ -49,6 +49,17 @@ NOT_FOUND, BAD_VALUES, BAD_SIZES = -1, -2, -3
 _vp, _d = ctypes.c_void_p, ctypes.c_double
 
 
+class _Cert(ctypes.Structure):
+    """csrc/distribute.c cert_t: the exact fallback's separating direction between cycles."""
+
+    _fields_ = [
+        ("z", _d * MAX_N),
+        ("ok", ctypes.c_int),
+        ("hits", ctypes.c_long),  # cycles the stored direction proved infeasible
+        ("simplex", ctypes.c_long),  # cycles that ran the simplex
+    ]
+
+
 class _Problem(ctypes.Structure):
     """csrc/distribute.c cdpr_problem_t (same field order and types)."""
 
@@ -71,6 +82,7 @@ class _Problem(ctypes.Structure):
         ("res_out", _vp),
         ("rank", ctypes.c_int),
         ("exact", ctypes.c_int),
+        ("cert", _Cert),
     ]
 
 
@@ -208,6 +220,13 @@ class CompiledKernel:
     @property
     def rank(self) -> int:
         return self._problem.rank
+
+    @property
+    def fallback_counts(self) -> tuple[int, int]:
+        """(cycles the exact fallback's stored certificate proved infeasible, cycles that
+        ran its simplex) since this configuration was built."""
+        c = self._problem.cert
+        return int(c.hits), int(c.simplex)
 
 
 class _Robot(ctypes.Structure):

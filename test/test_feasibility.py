@@ -12,7 +12,7 @@ import numpy as np
 import pytest
 from hypothesis import given, settings
 from references import lp_margin
-from strategies import make_problem, problems
+from strategies import Problem, make_problem, problems
 
 from cdpr_core.distribution import (
     Backend,
@@ -98,6 +98,104 @@ def test_auto_misses_no_feasible_wrench_near_the_boundary(backend, n, m):
                 _assert_feasible_forces(pr.AT, pr.w, res.forces, lo, hi)
             else:
                 assert not res.wrench_met and res.producer is Producer.NEAREST_CORNER
+
+
+def _boundary_path(pr, steps: int, rng) -> list[np.ndarray]:
+    """Wrenches from pr.w along a random direction through the feasibility boundary and
+    back, with small steps near it (the LP margin passes through +-1e-3 N and 0)."""
+    d = pr.AT @ rng.normal(size=pr.AT.shape[1])
+    d /= np.linalg.norm(d)
+    lo_t, hi_t = 0.0, 1e4
+    if lp_margin(pr.AT, pr.w, pr.lo, pr.hi) <= 0:
+        return []
+    for _ in range(60):  # bisection for the t where w + t d leaves the feasible set
+        mid = 0.5 * (lo_t + hi_t)
+        lo_t, hi_t = (
+            (mid, hi_t) if lp_margin(pr.AT, pr.w + mid * d, pr.lo, pr.hi) > 0 else (lo_t, mid)
+        )
+    tb = lo_t
+    span = 1e-2 * (1.0 + tb)
+    ts = tb + span * np.concatenate([np.linspace(-0.3, 0.3, steps), np.linspace(0.3, -0.3, steps)])
+    slope = lp_margin(pr.AT, pr.w + (tb - span) * d, pr.lo, pr.hi) / span  # N per unit of t
+    if slope > 0:  # margins of about -+1e-3, 2e-3 and 5e-3 N
+        ts = np.concatenate([ts, tb + np.array([1, -1, 2, -2, 5, -5]) * 1e-3 / slope])
+    return [pr.w + t * d for t in ts]
+
+
+@pytest.mark.parametrize("n,m", [(n, m) for n, m in SHAPES if m - n >= 2])
+def test_one_distributor_through_the_boundary_misses_nothing(n, m):
+    """One compiled distributor, as in the loop: its exact fallback keeps a separating
+    direction between cycles and skips the simplex when it proves the wrench infeasible.
+    Along paths through the boundary (LP margins down to 1e-3 N and below) and with jumps
+    between unrelated problems of the same box (stale directions), every cycle must decide
+    as the LP does."""
+    rng = np.random.default_rng(100 * n + m)
+    base = make_problem(31_000 + 10 * n + m, n, m, spread=0.3)
+    d = ForceDistributor(n, base.lo, base.hi, DistributorConfig(backend=Backend.COMPILED))
+    if d.kernel is None:
+        pytest.skip(d.backend_note)
+    checked = close = 0
+    for k in range(8):
+        AT = make_problem(32_000 + 100 * n + 10 * m + k, n, m).AT
+        f_in = base.lo + (base.hi - base.lo) * rng.uniform(0.3, 0.7, m)
+        pr = Problem(AT, -AT @ f_in, base.lo, base.hi)
+        for w in _boundary_path(pr, 12, rng):
+            t = lp_margin(pr.AT, w, base.lo, base.hi)
+            res = d.compute(pr.AT, w)
+            if abs(t) <= 1e-6 * float(base.hi.max()):
+                continue  # too close to call
+            close += abs(t) <= 1e-2
+            assert res.wrench_met == (t > 0), f"case {k}: LP margin {t} N, {res.producer.name}"
+            if t > 0:
+                _assert_feasible_forces(pr.AT, w, res.forces, base.lo, base.hi)
+            checked += 1
+    hits, simplex = d.kernel.fallback_counts
+    assert checked >= 50 and close >= 5, (checked, close)
+    assert hits > 0 and simplex > 0, "the certificate path was not exercised"
+
+
+def test_a_stored_certificate_never_hides_what_puncture_misses():
+    """Wrenches puncture misses (LP margin 1e-3 N), each right after infeasible neighbours
+    (margins about -1e-3 .. -5e-2 N) on one distributor: the direction the simplex found
+    for the neighbour nearly separates the missed wrench too, and must not be taken as a
+    proof; the simplex has to run and find it."""
+    rng = np.random.default_rng(7)
+    found = pairs = 0
+    for seed in range(300):
+        n = (2, 3, 6)[seed % 3]
+        m = n + 2 + seed % 3
+        pr = make_problem(90000 + seed, n, m, spread=0.3)
+        box = _at_margin(pr, 1e-3)
+        if box is None:
+            continue
+        lo, hi = box
+        off = ForceDistributor(n, lo, hi, DistributorConfig(exact_fallback=False))
+        if off.compute(pr.AT, pr.w).wrench_met:
+            continue
+        d = ForceDistributor(n, lo, hi, DistributorConfig(backend=Backend.COMPILED))
+        if d.kernel is None:
+            pytest.skip(d.backend_note)
+        for _ in range(3):  # directions out of the feasible set
+            u = pr.AT @ rng.normal(size=m)
+            u /= np.linalg.norm(u)
+            a, b = 0.0, 1.0
+            while lp_margin(pr.AT, pr.w + b * u, lo, hi) > 0 and b < 1e9:
+                a, b = b, 2.0 * b
+            for _ in range(50):
+                mid = 0.5 * (a + b)
+                a, b = (mid, b) if lp_margin(pr.AT, pr.w + mid * u, lo, hi) > 0 else (a, mid)
+            slope = (1e-3 - lp_margin(pr.AT, pr.w + 2 * b * u, lo, hi)) / (2 * b)
+            for k in (1.0, 5.0, 50.0):
+                w_out = pr.w + (b + k * 1e-3 / slope) * u
+                if lp_margin(pr.AT, w_out, lo, hi) > -1e-4:
+                    continue
+                assert not d.compute(pr.AT, w_out).wrench_met
+                res = d.compute(pr.AT, pr.w)
+                assert res.producer is Producer.FEASIBILITY_LP and res.wrench_met, seed
+                _assert_feasible_forces(pr.AT, pr.w, res.forces, lo, hi)
+                pairs += 1
+        found += 1
+    assert found >= 3 and pairs >= 20, (found, pairs)
 
 
 def test_the_fallback_finds_what_puncture_misses():

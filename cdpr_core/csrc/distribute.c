@@ -33,41 +33,54 @@ enum { NOT_FOUND = -1, BAD_VALUES = -2, BAD_SIZES = -3 };
 
 static double clip(double x, double lo, double hi) { return x < lo ? lo : (x > hi ? hi : x); }
 
-/* Householder QR of the m x n matrix X = A restricted to some cables (m >= n): X = Q R,
- * Q = H_0 ... H_{n-1}, H_j = I - beta_j v_j v_j^T (v_j in X's column j, rows j..m-1), R's
- * strict upper part in X, its diagonal in rd. Solves with it carry an error ~eps cond(A^T),
- * the normal equations' (A^T A)^-1 ~eps cond(A^T)^2 (issue #16: 1e-6 N at cond 5e3). */
+/* Householder QR of the m x n matrix A (rows = cables; m >= n): A = Q R, Q = H_0 ... H_{n-1},
+ * H_j = I - beta_j v_j v_j^T. Stored by columns of A, i.e. rows of A^T (Y[j][c], contiguous
+ * in c): v_j in Y[j][j..m-1], R's strict upper part R_jk in Y[k][j], its diagonal in rd.
+ * R gives (A^T A)^-1 = R^-1 R^-T without forming A^T A (whose Cholesky factor carries
+ * ~eps cond(A^T)^2: 1e-6 N at cond 5e3, issue #16) and the corrected semi-normal
+ * equations below make the solves as accurate as with Q; Q itself gives the r = 1 kernel. */
 typedef struct {
-    double X[MAXM * MAXN]; /* X[c * n + j] */
+    double Y[MAXN][MAXM];
     double beta[MAXN], rd[MAXN];
     int m, n, ok; /* ok: every |R_jj| > 0 */
 } qr_t;
 
+#define R_AT(q, j, k) ((q)->Y[k][j]) /* R_jk, j < k */
+
 /* QR of the columns idx[0..m-1] of A^T (AT: n x m_at, row-major); idx NULL: all columns. */
 static void qr_factor(int n, int m, const double *AT, int m_at, const int *idx, qr_t *q) {
     q->m = m, q->n = n, q->ok = m >= n;
-    for (int c = 0; c < m; ++c) {
-        int col = idx ? idx[c] : c;
-        for (int j = 0; j < n; ++j) q->X[c * n + j] = AT[j * m_at + col];
+    for (int j = 0; j < n; ++j) {
+        if (idx)
+            for (int c = 0; c < m; ++c) q->Y[j][c] = AT[j * m_at + idx[c]];
+        else
+            memcpy(q->Y[j], AT + j * m_at, (size_t)m * sizeof(double));
     }
     for (int j = 0; j < n && j < m; ++j) {
-        double big = 0.0, s = 0.0;
-        for (int c = j; c < m; ++c) big = fabs(q->X[c * n + j]) > big ? fabs(q->X[c * n + j]) : big;
-        if (big == 0.0) {
+        double *v = q->Y[j], s = 0.0;
+        for (int c = j; c < m; ++c) s += v[c] * v[c];
+        double nrm = sqrt(s);
+        if (!(s > 1e-290 && s < 1e290)) { /* scaled, against under- and overflow */
+            double big = 0.0;
+            for (int c = j; c < m; ++c) big = fabs(v[c]) > big ? fabs(v[c]) : big;
+            s = 0.0;
+            if (big > 0.0)
+                for (int c = j; c < m; ++c) s += (v[c] / big) * (v[c] / big);
+            nrm = big * sqrt(s);
+        }
+        if (!(nrm > 0.0)) {
             q->beta[j] = 0.0, q->rd[j] = 0.0, q->ok = 0;
             continue;
         }
-        for (int c = j; c < m; ++c) s += (q->X[c * n + j] / big) * (q->X[c * n + j] / big);
-        double nrm = big * sqrt(s), x0 = q->X[j * n + j];
-        double alpha = x0 >= 0.0 ? -nrm : nrm;
-        q->X[j * n + j] = x0 - alpha; /* v_j, |v|^2 = 2 nrm (nrm + |x0|) */
+        double x0 = v[j], alpha = x0 >= 0.0 ? -nrm : nrm;
+        v[j] = x0 - alpha; /* |v|^2 = 2 nrm (nrm + |x0|) */
         q->beta[j] = 1.0 / (nrm * (nrm + fabs(x0)));
         q->rd[j] = alpha;
         for (int k = j + 1; k < n; ++k) {
-            double d = 0.0;
-            for (int c = j; c < m; ++c) d += q->X[c * n + j] * q->X[c * n + k];
+            double *y = q->Y[k], d = 0.0;
+            for (int c = j; c < m; ++c) d += v[c] * y[c];
             d *= q->beta[j];
-            for (int c = j; c < m; ++c) q->X[c * n + k] -= d * q->X[c * n + j];
+            for (int c = j; c < m; ++c) y[c] -= d * v[c];
         }
     }
 }
@@ -75,23 +88,12 @@ static void qr_factor(int n, int m, const double *AT, int m_at, const int *idx, 
 /* x <- Q x (x of length m) */
 static void qr_apply_q(const qr_t *q, double *x) {
     for (int j = q->n - 1; j >= 0; --j) {
+        const double *v = q->Y[j];
         double d = 0.0;
-        for (int c = j; c < q->m; ++c) d += q->X[c * q->n + j] * x[c];
+        for (int c = j; c < q->m; ++c) d += v[c] * x[c];
         d *= q->beta[j];
-        for (int c = j; c < q->m; ++c) x[c] -= d * q->X[c * q->n + j];
+        for (int c = j; c < q->m; ++c) x[c] -= d * v[c];
     }
-}
-
-/* f = (A^T)^+ v = Q R^-T v (the least-norm solution of A^T f = v), length m; needs ok. */
-static void qr_pinv_apply(const qr_t *q, const double *v, double *f) {
-    const int n = q->n;
-    for (int i = 0; i < n; ++i) { /* R^T z = v, forward substitution */
-        double s = v[i];
-        for (int k = 0; k < i; ++k) s -= q->X[k * n + i] * f[k];
-        f[i] = s / q->rd[i];
-    }
-    for (int c = n; c < q->m; ++c) f[c] = 0.0;
-    qr_apply_q(q, f);
 }
 
 /* Hestenes one-sided Jacobi on the columns of the n x k matrix M (row-major, destroyed):
@@ -127,6 +129,8 @@ static void one_sided_jacobi(int n, int k, double *M) {
 typedef struct {
     qr_t qr;
     double Wh[MAXN * MAXN];
+    double Gp[MAXN * MAXN]; /* (A^T A)^-1 = Wh^T Wh, for the improved closed form's updates */
+    double kappa;           /* |R|_F |R^-1|_F >= cond(A^T) (inf: not from the QR) */
     int rank;
 } gram_t;
 
@@ -136,6 +140,7 @@ typedef struct {
  * one-sided Jacobi (on R^T, else on A^T itself) and Wh = diag(1/sigma) U^T of the kept ones. */
 static void gram_factor(int n, int m, const double *A, double rank_tol, gram_t *g) {
     qr_t *q = &g->qr;
+    g->kappa = INFINITY;
     qr_factor(n, m, A, m, NULL, q);
     if (q->ok) {
         double Ri[MAXN * MAXN], nR = 0.0, nRi = 0.0; /* R^-1, upper triangular */
@@ -146,18 +151,25 @@ static void gram_factor(int n, int m, const double *A, double rank_tol, gram_t *
                     continue;
                 }
                 double s = i == j ? 1.0 : 0.0;
-                for (int k = i + 1; k <= j; ++k) s -= q->X[i * n + k] * Ri[k * n + j];
+                for (int k = i + 1; k <= j; ++k) s -= R_AT(q, i, k) * Ri[k * n + j];
                 Ri[i * n + j] = s / q->rd[i];
             }
         }
         for (int i = 0; i < n; ++i) {
             nR += q->rd[i] * q->rd[i];
-            for (int j = i + 1; j < n; ++j) nR += q->X[i * n + j] * q->X[i * n + j];
+            for (int j = i + 1; j < n; ++j) nR += R_AT(q, i, j) * R_AT(q, i, j);
             for (int j = i; j < n; ++j) nRi += Ri[i * n + j] * Ri[i * n + j];
         }
-        if (1.0 > rank_tol * sqrt(nR * nRi)) {
+        g->kappa = sqrt(nR * nRi);
+        if (1.0 > rank_tol * g->kappa) {
             for (int i = 0; i < n; ++i)
                 for (int j = 0; j < n; ++j) g->Wh[i * n + j] = Ri[j * n + i]; /* R^-T */
+            for (int i = 0; i < n; ++i) /* Gp = R^-1 R^-T */
+                for (int j = i; j < n; ++j) {
+                    double s = 0.0;
+                    for (int k = j; k < n; ++k) s += Ri[i * n + k] * Ri[j * n + k];
+                    g->Gp[i * n + j] = g->Gp[j * n + i] = s;
+                }
             g->rank = n;
             return;
         }
@@ -167,7 +179,7 @@ static void gram_factor(int n, int m, const double *A, double rank_tol, gram_t *
     if (q->ok) { /* M = R^T (n x n): A^T = R^T Q^T has the same left singular vectors */
         k = n;
         for (int i = 0; i < n; ++i)
-            for (int j = 0; j < n; ++j) M[i * n + j] = j > i ? 0.0 : (j == i ? q->rd[i] : q->X[j * n + i]);
+            for (int j = 0; j < n; ++j) M[i * n + j] = j > i ? 0.0 : (j == i ? q->rd[i] : R_AT(q, j, i));
     } else {
         k = m;
         memcpy(M, A, (size_t)(n * m) * sizeof *M);
@@ -187,50 +199,129 @@ static void gram_factor(int n, int m, const double *A, double rank_tol, gram_t *
         for (int i = 0; i < n; ++i) g->Wh[g->rank * n + i] = M[i * k + j] * inv2;
         g->rank++;
     }
-    if (g->rank < n) q->ok = 0; /* the feasible methods need rank n */
+    if (g->rank < n) {
+        q->ok = 0; /* the feasible methods need rank n */
+        return;
+    }
+    double smin = INFINITY;
+    for (int j = 0; j < k; ++j)
+        if (sig[j] > rank_tol * smax && sig[j] < smin) smin = sig[j];
+    g->kappa = n * smax / smin; /* as the Frobenius bound, which is <= n cond */
+    for (int i = 0; i < n; ++i)
+        for (int j = i; j < n; ++j) {
+            double s = 0.0;
+            for (int k = 0; k < n; ++k) s += g->Wh[k * n + i] * g->Wh[k * n + j];
+            g->Gp[i * n + j] = g->Gp[j * n + i] = s;
+        }
 }
 
-/* f0 = -A^{+T} w (eq. 5). */
-static void min_norm_forces(int n, const double *w, const gram_t *g, double *f0) {
-    double v[MAXN];
-    for (int r = 0; r < n; ++r) v[r] = -w[r];
-    qr_pinv_apply(&g->qr, v, f0);
+/* y = Gp v */
+static void gmul(int n, const double *Gp, const double *v, double *y) {
+    for (int i = 0; i < n; ++i) {
+        double s = 0.0;
+        for (int j = 0; j < n; ++j) s += Gp[i * n + j] * v[j];
+        y[i] = s;
+    }
+}
+
+/* Steps of iterative refinement for A_F^T x = -w_eff on the cables F = freeidx[0..nf-1]
+ * (A_F: those columns of A^T): x -= A_F Gp_F (A_F^T x + w_eff). With Gp_F = (A_F^T A_F)^-1
+ * from R (or a downdate of it), x = -A_F Gp_F w_eff alone is the semi-normal equations,
+ * error ~eps kappa^2 |x| (kappa = |R|_F |R^-1|_F >= cond A^T); each step multiplies the
+ * error by ~eps kappa^2 down to the ~eps kappa |x| of a QR solve: the corrected
+ * semi-normal equations (Bjorck 1987; test_accuracy: cond 1e4 .. 1e6 against rationals).
+ * O(n m) a step, where applying Q costs a chain of n dependent reflections. */
+static void refine(int n, int m, const double *A, const double *weff, const int *freeidx,
+                   int nf, const double *Gp, int steps, double *x) {
+    double v[MAXN], y[MAXN];
+    for (int st = 0; st < steps; ++st) {
+        memcpy(v, weff, (size_t)n * sizeof *v);
+        for (int j = 0; j < nf; ++j) {
+            const int c = freeidx ? freeidx[j] : j;
+            for (int r = 0; r < n; ++r) v[r] += A[r * m + c] * x[j];
+        }
+        gmul(n, Gp, v, y);
+        for (int j = 0; j < nf; ++j) {
+            const int c = freeidx ? freeidx[j] : j;
+            double s = 0.0;
+            for (int r = 0; r < n; ++r) s += A[r * m + c] * y[r];
+            x[j] -= s;
+        }
+    }
+}
+
+/* Refinement steps for the accuracy of a QR solve (see refine). */
+static int refine_steps(double kappa) { return kappa < 1e4 ? 1 : (kappa < 3e5 ? 2 : 3); }
+
+/* f0 = -A^{+T} w (eq. 5), by the corrected semi-normal equations (refine). */
+static void min_norm_forces(int n, int m, const double *A, const double *w, const gram_t *g,
+                            double *f0) {
+    double y[MAXN];
+    gmul(n, g->Gp, w, y);
+    for (int c = 0; c < m; ++c) {
+        double s = 0.0;
+        for (int r = 0; r < n; ++r) s += A[r * m + c] * y[r];
+        f0[c] = -s;
+    }
+    refine(n, m, A, w, NULL, m, g->Gp, refine_steps(g->kappa), f0);
 }
 
 /* closed_form.improved_closed_form (Pott 2013): fix the most violated cable at its bound,
- * move it to the wrench side and solve again on the free cables (a fresh QR of them: at
- * most r + 1 passes; a Sherman-Morrison downdate of (A^T A)^-1 would be normal equations). */
+ * move it to the wrench side and solve again on the free cables F; at most r + 1 passes,
+ * each with (A_F^T A_F)^-1 downdated by Sherman-Morrison (O(n^2); a fresh QR of A_F would
+ * cost O(m n^2) a pass) and refined (refine) where it matters: every pass when kappa >
+ * 1e3 (so the choice of the cable to fix is exact too), else only a pass whose point is
+ * within the semi-normal equations' rounding bound of the box (the accepting one), which
+ * is checked again after the refinement. */
 static int improved_closed_form(int n, int m, const double *A, const double *w,
                                 const double *lo, const double *hi, const gram_t *g,
                                 double f_tol, double *f) {
     if (g->rank < n) return 0;
-    double weff[MAXN], v[MAXN], fF[MAXM];
+    double Gp[MAXN * MAXN], weff[MAXN], v[MAXN], y[MAXN], fF[MAXM], fmax = 0.0;
     int freeidx[MAXM], nf = m;
-    qr_t qf;
-    const qr_t *q = &g->qr;
+    const int steps = refine_steps(g->kappa), always = !(g->kappa <= 1e3);
+    for (int c = 0; c < m; ++c) {
+        fmax = fmax > fabs(hi[c]) ? fmax : fabs(hi[c]);
+        fmax = fmax > fabs(lo[c]) ? fmax : fabs(lo[c]);
+    }
+    const double round_tol = 64.0 * 2.2e-16 * g->kappa * g->kappa * fmax;
+    memcpy(Gp, g->Gp, sizeof Gp);
     memcpy(weff, w, (size_t)n * sizeof *w);
     for (int c = 0; c < m; ++c) freeidx[c] = c;
     for (int it = 0; it < m - n + 1; ++it) {
-        /* f_F = f_m - A_F^{+T} (w_eff + A_F^T f_m) */
-        for (int r = 0; r < n; ++r) v[r] = weff[r];
+        /* f_F = f_m - A_F Gp_F (w_eff + A_F^T f_m) */
+        memcpy(v, weff, (size_t)n * sizeof *v);
         for (int j = 0; j < nf; ++j) {
             int c = freeidx[j];
             double fm = 0.5 * (lo[c] + hi[c]);
             for (int r = 0; r < n; ++r) v[r] += A[r * m + c] * fm;
         }
-        qr_pinv_apply(q, v, fF);
-        int kbest = 0, at_low = 0;
-        double vbest = -INFINITY;
+        gmul(n, Gp, v, y);
         for (int j = 0; j < nf; ++j) {
             int c = freeidx[j];
-            fF[j] = 0.5 * (lo[c] + hi[c]) - fF[j];
-            double low = lo[c] - fF[j], high = fF[j] - hi[c];
-            double viol = low > high ? low : high;
-            if (viol > vbest) { /* first maximum, as numpy's argmax */
-                vbest = viol;
-                kbest = j;
-                at_low = low > high;
+            double s = 0.0;
+            for (int r = 0; r < n; ++r) s += A[r * m + c] * y[r];
+            fF[j] = 0.5 * (lo[c] + hi[c]) - s;
+        }
+        int refined = always;
+        if (always) refine(n, m, A, weff, freeidx, nf, Gp, steps, fF);
+        int kbest = 0, at_low = 0;
+        double vbest = -INFINITY;
+        for (int pass = 0; pass < 2; ++pass) {
+            kbest = 0, at_low = 0, vbest = -INFINITY;
+            for (int j = 0; j < nf; ++j) {
+                int c = freeidx[j];
+                double low = lo[c] - fF[j], high = fF[j] - hi[c];
+                double viol = low > high ? low : high;
+                if (viol > vbest) { /* first maximum, as numpy's argmax */
+                    vbest = viol;
+                    kbest = j;
+                    at_low = low > high;
+                }
             }
+            if (refined || vbest > f_tol + round_tol) break;
+            refine(n, m, A, weff, freeidx, nf, Gp, steps, fF); /* a candidate: exactly */
+            refined = 1;
         }
         if (vbest <= f_tol) {
             for (int j = 0; j < nf; ++j) f[freeidx[j]] = clip(fF[j], lo[freeidx[j]], hi[freeidx[j]]);
@@ -238,19 +329,18 @@ static int improved_closed_form(int n, int m, const double *A, const double *w,
         }
         if (nf <= n) return 0;
         int k = freeidx[kbest];
-        double bound = at_low ? lo[k] : hi[k];
+        double bound = at_low ? lo[k] : hi[k], a[MAXN], Ga[MAXN], aGa = 0.0;
+        for (int r = 0; r < n; ++r) a[r] = A[r * m + k];
+        gmul(n, Gp, a, Ga);
+        for (int r = 0; r < n; ++r) aGa += a[r] * Ga[r];
+        double denom = 1.0 - aGa;
+        if (denom <= 1e-12) return 0; /* the remaining cables would lose rank */
+        for (int i = 0; i < n; ++i)
+            for (int j = 0; j < n; ++j) Gp[i * n + j] += Ga[i] * Ga[j] / denom;
         f[k] = bound;
-        for (int r = 0; r < n; ++r) weff[r] += A[r * m + k] * bound;
+        for (int r = 0; r < n; ++r) weff[r] += a[r] * bound;
         for (int j = kbest; j < nf - 1; ++j) freeidx[j] = freeidx[j + 1];
         nf--;
-        qr_factor(n, nf, A, m, freeidx, &qf);
-        double rmax = 0.0, rmin = INFINITY;
-        for (int j = 0; j < n; ++j) {
-            double a = fabs(qf.rd[j]);
-            rmax = a > rmax ? a : rmax, rmin = a < rmin ? a : rmin;
-        }
-        if (!qf.ok || rmin <= 1e-6 * rmax) return 0; /* the remaining cables would lose rank */
-        q = &qf;
     }
     return 0;
 }
@@ -309,7 +399,7 @@ static int puncture(int n, int m, const double *A, const double *w, const double
                     const double *hi, const gram_t *g, double f_tol, double *f) {
     if (g->rank < n) return 0;
     double f0[MAXM], fin[MAXM];
-    min_norm_forces(n, w, g, f0);
+    min_norm_forces(n, m, A, w, g, f0);
     int inside = 1;
     for (int c = 0; c < m; ++c)
         if (f0[c] < lo[c] - f_tol || f0[c] > hi[c] + f_tol) inside = 0;
@@ -325,21 +415,52 @@ static int puncture(int n, int m, const double *A, const double *w, const double
     return 1;
 }
 
+/* feasibility.separates: does z prove {A^T f = -w, lo <= f <= hi} empty beyond what the LP
+ * below accepts? For every f of the box widened by f_tol, z . (A^T f + w) >= gap =
+ * z . w + sum_c min((lo_c - f_tol) s_c, (hi_c + f_tol) s_c), s_c = a_c . z, and the LP's
+ * residual measure sum_r |res_r| / |A_r| is >= z . res / max_r |z_r| |A_r|; so gap > f_tol
+ * max_r |z_r| |A_r| (plus a rounding margin) means the LP cannot find a vertex it accepts:
+ * the wrench is infeasible. A sufficient test (a proof), never a guess. O(n m). */
+static int separates(int n, int m, const double *A, const double *w, const double *lo,
+                     const double *hi, double f_tol, const double *z) {
+    double gap = 0.0, mag = 0.0, zn = 0.0;
+    for (int r = 0; r < n; ++r) {
+        double s2 = 0.0;
+        for (int c = 0; c < m; ++c) s2 += A[r * m + c] * A[r * m + c];
+        double zr = fabs(z[r]) * sqrt(s2);
+        zn = zr > zn ? zr : zn;
+        gap += z[r] * w[r], mag += fabs(z[r] * w[r]);
+    }
+    for (int c = 0; c < m; ++c) {
+        double s = 0.0, sa = 0.0;
+        for (int r = 0; r < n; ++r) s += A[r * m + c] * z[r], sa += fabs(A[r * m + c] * z[r]);
+        double a = (lo[c] - f_tol) * s, b = (hi[c] + f_tol) * s;
+        gap += a < b ? a : b;
+        mag += sa * ((fabs(lo[c]) > fabs(hi[c]) ? fabs(lo[c]) : fabs(hi[c])) + f_tol);
+    }
+    return zn > 0.0 && gap > f_tol * zn + 1e-12 * mag;
+}
+
 /* feasibility.feasible_vertex: phase 1 of the bounded-variable simplex (Bland's rule) on
  * x = f - lo in [0, u], unit-norm sign-normalised rows, one artificial per row; the final
  * basis is re-solved on the original columns (Gauss, partial pivoting). Returns 1 and a
- * vertex v of {A^T f = -w, lo <= f <= hi}, or 0 when that set is empty. Needs rank n. */
+ * vertex v of {A^T f = -w, lo <= f <= hi}, or 0 when that set is empty. Needs rank n.
+ * On 0, cert (if not NULL) gets the phase-1 dual direction z = -D y (y = c_B B^-1, D the
+ * row scaling; feasibility.feasibility_certificate): for a wrench outside by more than the
+ * tolerance it separates (see separates), and the next cycles test it before the simplex. */
 #define LPC (MAXM + MAXN)
 static int feasible_vertex(int n, int m, const double *A, const double *w, const double *lo,
-                           const double *hi, double f_tol, double *v) {
+                           const double *hi, double f_tol, double *v, double *cert) {
     const int k = n, nc = m + n;
     double T[MAXN][LPC], T0[MAXN][LPC], ub[LPC], cost[LPC], b[MAXN], xB[MAXN], nrm[MAXN];
+    double rsc[MAXN];
     int basis[MAXN], at_upper[LPC], out[LPC], is_basic[LPC];
     for (int r = 0; r < n; ++r) {
         double s2 = 0.0, br = -w[r];
         for (int c = 0; c < m; ++c) s2 += A[r * m + c] * A[r * m + c], br -= A[r * m + c] * lo[c];
         nrm[r] = s2 > 0.0 ? sqrt(s2) : 1.0;
         double sg = br < 0.0 ? -1.0 : 1.0, sc = sg / nrm[r];
+        rsc[r] = sc;
         for (int c = 0; c < m; ++c) T[r][c] = A[r * m + c] * sc;
         for (int c = 0; c < n; ++c) T[r][m + c] = c == r ? 1.0 : 0.0;
         b[r] = br * sc;
@@ -406,6 +527,16 @@ static int feasible_vertex(int n, int m, const double *A, const double *w, const
         is_basic[j] = 1;
         xB[leave] = entering;
     }
+    if (cert) { /* the artificials' columns of T are B^-1: y_r = c_B . T[:, m + r] */
+        double big = 0.0;
+        for (int r = 0; r < n; ++r) {
+            double y = 0.0;
+            for (int i = 0; i < k; ++i) y += cost[basis[i]] * T[i][m + r];
+            cert[r] = -rsc[r] * y;
+            big = fabs(y) > big ? fabs(y) : big;
+        }
+        for (int r = 0; r < n; ++r) cert[r] = big > 0.0 ? cert[r] / big : 0.0;
+    }
     /* re-solve the final basis: B x_B = b - (nonbasic columns at their upper bound) */
     double B[MAXN][MAXN + 1], x[LPC];
     for (int c = 0; c < nc; ++c) x[c] = (!is_basic[c] && at_upper[c]) ? ub[c] : 0.0;
@@ -450,12 +581,30 @@ static int feasible_vertex(int n, int m, const double *A, const double *w, const
     return 1;
 }
 
-/* The exact fallback: the puncture point from f0 towards the LP's vertex. */
+/* The exact fallback: the puncture point from f0 towards the LP's vertex. cert: the
+ * caller's separating direction (cert_ok: valid), tested first and renewed by the simplex
+ * when it finds the wrench infeasible; counts the certificate hits and simplex runs. */
+typedef struct {
+    double z[MAXN];
+    int ok;
+    long hits, simplex;
+} cert_t;
+
 static int exact_fallback(int n, int m, const double *A, const double *w, const double *lo,
-                          const double *hi, const gram_t *g, double f_tol, double *f) {
-    double v[MAXM], f0[MAXM];
-    if (!feasible_vertex(n, m, A, w, lo, hi, f_tol, v)) return 0;
-    min_norm_forces(n, w, g, f0);
+                          const double *hi, const gram_t *g, double f_tol, cert_t *ct,
+                          double *f) {
+    double v[MAXM], f0[MAXM], z[MAXN];
+    if (ct->ok && separates(n, m, A, w, lo, hi, f_tol, ct->z)) {
+        ct->hits++;
+        return 0; /* proven infeasible: the simplex would say so too */
+    }
+    ct->simplex++;
+    if (!feasible_vertex(n, m, A, w, lo, hi, f_tol, v, z)) {
+        memcpy(ct->z, z, sizeof z);
+        ct->ok = 1;
+        return 0;
+    }
+    min_norm_forces(n, m, A, w, g, f0);
     enter_box(m, f0, v, lo, hi, f);
     return 1;
 }
@@ -598,6 +747,7 @@ typedef struct {
     double *d2, *f_out, *res_out;
     int rank;
     int exact; /* 1: the exact LP fallback when the feasible method finds nothing */
+    cert_t cert; /* the fallback's state between cycles (zeroed by the caller) */
 } cdpr_problem_t;
 
 /*
@@ -643,7 +793,7 @@ int cdpr_run(cdpr_problem_t *P, int mode) {
         if (found) producer = icf ? PRODUCER_ICF : PRODUCER_PUNCTURE;
         /* misses are possible for r >= 2 (r = 1 too with the improved closed form) */
         if (!found && P->exact && g.rank == n && (m - n >= 2 || (icf && m - n == 1)) &&
-            exact_fallback(n, m, A, P->w, P->lo, P->hi, &g, P->f_tol, f))
+            exact_fallback(n, m, A, P->w, P->lo, P->hi, &g, P->f_tol, &P->cert, f))
             producer = PRODUCER_LP;
     }
     if (producer < 0) {
