@@ -14,6 +14,13 @@ columns; Bland's rule (smallest index enters and leaves) excludes cycling, so it
 finitely many pivots. The basic forces are recomputed at the end from the original
 columns with a pivoted LU solve of the basis matrix (np.linalg.solve), so the tableau's
 rounding does not reach A^T f + w.
+
+When the minimum is positive, the phase-1 duals y = c_B B^-1 give a separating direction
+z (feasibility_certificate): z . (A^T f + w) > 0 for every f in the box, so -w lies outside
+the zonotope A^T [f_min, f_max]. Outside the WFW the loop meets infeasible wrenches every
+cycle, and a direction found in one cycle usually still separates in the next: the
+compiled kernel keeps it and tests it (separates, O(n m)) before running the simplex
+again. The test is a proof, with the LP's own tolerance, never a guess.
 """
 
 from __future__ import annotations
@@ -21,7 +28,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import NDArray
 
-__all__ = ["feasible_vertex"]
+__all__ = ["feasibility_certificate", "feasible_vertex", "separates"]
 
 FloatArray = NDArray[np.float64]
 
@@ -33,6 +40,74 @@ def feasible_vertex(
 ) -> FloatArray | None:
     """A vertex of {f : A^T f = -w, f_min <= f <= f_max}, or None when it is empty.
 
+    See :func:`_phase1` for the parameters.
+
+    >>> AT = np.array([[1.0, -1.0]])
+    >>> feasible_vertex(AT, np.array([-5.0]), np.array([1.0, 1.0]), np.array([10.0, 10.0]))
+    array([6., 1.])
+    >>> feasible_vertex(AT, np.array([-20.0]), np.array([1.0, 1.0]), np.array([10.0, 10.0]))
+    """
+    return _phase1(AT, w, f_min, f_max, tol)[0]
+
+
+def feasibility_certificate(
+    AT: FloatArray, w: FloatArray, f_min: FloatArray, f_max: FloatArray, tol: float = 1e-9
+) -> FloatArray | None:
+    """The phase-1 dual direction z (n,) when the wrench is infeasible (feasible_vertex is
+    None), scaled so that max_k |z_k| |A^T_k| = 1; None when it is feasible. z = -D y with
+    y = c_B B^-1 the duals of the sign-normalised unit rows (scaling D): the phase-1 optimum
+    equals z . w + sum_c min(f_min,c a_c . z, f_max,c a_c . z), the gap of :func:`separates`.
+
+    >>> AT = np.array([[1.0, -1.0]])
+    >>> feasibility_certificate(AT, np.array([-20.0]), np.array([1.0, 1.0]), np.array([10.0, 10.0]))
+    array([-0.70710678])
+    """
+    f, z = _phase1(AT, w, f_min, f_max, tol)
+    return z if f is None else None
+
+
+def separates(
+    AT: FloatArray,
+    w: FloatArray,
+    f_min: FloatArray,
+    f_max: FloatArray,
+    z: FloatArray,
+    tol: float = 1e-9,
+) -> bool:
+    """True when z proves {A^T f = -w, f_min <= f <= f_max} empty beyond what
+    :func:`feasible_vertex` accepts (csrc/distribute.c ``separates``).
+
+    For every f of the box widened by f_tol = tol max(f_max) [N], z . (A^T f + w) >= gap =
+    z . w + sum_c min((f_min,c - f_tol) s_c, (f_max,c + f_tol) s_c), s_c = a_c . z; and the
+    LP's residual measure sum_k |res_k| / |A^T_k| is >= z . res / max_k |z_k| |A^T_k|. So
+    gap > f_tol max_k |z_k| |A^T_k| (plus a rounding margin) means no f that the LP could
+    return exists: the wrench is infeasible. A sufficient test: False proves nothing.
+
+    >>> AT, lo, hi = np.array([[1.0, -1.0]]), np.array([1.0, 1.0]), np.array([10.0, 10.0])
+    >>> separates(AT, np.array([-20.0]), lo, hi, np.array([-1.0]))
+    True
+    >>> separates(AT, np.array([-5.0]), lo, hi, np.array([-1.0]))
+    False
+    """
+    f_tol = tol * float(np.max(np.abs(f_max)))
+    zn = float(np.max(np.abs(z) * np.sqrt(np.einsum("ij,ij->i", AT, AT))))
+    s = AT.T @ z
+    terms = np.minimum((f_min - f_tol) * s, (f_max + f_tol) * s)
+    gap = float(z @ w + terms.sum())
+    mag = float(
+        np.abs(z * w).sum()
+        + (
+            np.abs(AT * z[:, None]).sum(axis=0) * (np.maximum(np.abs(f_min), np.abs(f_max)) + f_tol)
+        ).sum()
+    )
+    return zn > 0.0 and gap > f_tol * zn + 1e-12 * mag
+
+
+def _phase1(
+    AT: FloatArray, w: FloatArray, f_min: FloatArray, f_max: FloatArray, tol: float = 1e-9
+) -> tuple[FloatArray | None, FloatArray | None]:
+    """(vertex, None), or (None, separating direction z or None) when the set is empty.
+
     Parameters
     ----------
     AT : (n, m) structure matrix A^T (any rank; rows of zeros need w_k = 0).
@@ -40,11 +115,6 @@ def feasible_vertex(
     f_min, f_max : (m,) limits [N], f_min < f_max.
     tol : the phase-1 optimum (the summed wrench residual of the unit-norm rows, [N])
         may be up to tol * max(f_max) for the wrench to count as feasible.
-
-    >>> AT = np.array([[1.0, -1.0]])
-    >>> feasible_vertex(AT, np.array([-5.0]), np.array([1.0, 1.0]), np.array([10.0, 10.0]))
-    array([6., 1.])
-    >>> feasible_vertex(AT, np.array([-20.0]), np.array([1.0, 1.0]), np.array([10.0, 10.0]))
     """
     m = AT.shape[1]
     u = f_max - f_min
@@ -55,7 +125,7 @@ def feasible_vertex(
     zero = norms <= 1e-300
     b_raw = -w - AT @ f_min
     if np.any(np.abs(b_raw[zero]) > f_tol):
-        return None
+        return None, None
     rows = ~zero
     A = AT[rows] / norms[rows, None]
     b = b_raw[rows] / norms[rows]
@@ -109,6 +179,12 @@ def feasible_vertex(
         T[others] -= np.outer(T[others, j], T[leave])
         basis[leave] = j
         xB[leave] = entering_value
+    # phase-1 duals y = c_B B^-1: the artificials' columns of T are B^-1
+    y = cost[basis] @ T[:, m:]
+    z = np.zeros(AT.shape[0])
+    z[rows] = -y * sign / norms[rows]
+    big = float(np.abs(y).max()) if y.size else 0.0
+    z = z / big if big > 0.0 else z
     # the vertex of the final basis, re-solved on the original (scaled) columns
     T0 = np.hstack([A, np.eye(k)])
     x = np.where(at_upper, ub, 0.0)
@@ -117,7 +193,7 @@ def feasible_vertex(
     f = f_min + x[:m]
     resid = (AT @ f + w)[rows] / norms[rows]
     if np.abs(resid).sum() > f_tol:
-        return None
+        return None, z
     if np.any(f < f_min - f_tol) or np.any(f > f_max + f_tol):
-        return None
-    return np.clip(f, f_min, f_max)
+        return None, z
+    return np.clip(f, f_min, f_max), None

@@ -11,6 +11,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from hypothesis import given, settings
+from hypothesis import strategies as st
 from references import lp_margin
 from strategies import Problem, make_problem, problems
 
@@ -20,7 +21,7 @@ from cdpr_core.distribution import (
     ForceDistributor,
     Producer,
 )
-from cdpr_core.feasibility import feasible_vertex
+from cdpr_core.feasibility import feasibility_certificate, feasible_vertex, separates
 from cdpr_core.transfer import ForceRateLimiter
 
 SHAPES = [(n, n + r) for n in (2, 3, 6) for r in (1, 2, 3, 4)]
@@ -75,6 +76,27 @@ def test_feasible_vertex_agrees_with_the_lp(pr):
     assert (f is not None) == (t > 0), t
     if f is not None:
         _assert_feasible_forces(pr.AT, pr.w, f, pr.lo, pr.hi)
+
+
+@settings(max_examples=150, deadline=None)
+@given(pr=problems(r_min=0, r_max=6, spread=0.8), seed=st.integers(0, 2**31))
+def test_a_separating_direction_is_a_proof(pr, seed):
+    """separates(z) only for wrenches the LP calls infeasible, for the simplex's own
+    direction, for one of a neighbouring wrench (as the kernel reuses it) and for random
+    directions; and the simplex's direction does separate its wrench when it is clearly
+    outside (LP margin < -1e-3 N)."""
+    rng = np.random.default_rng(seed)
+    t = lp_margin(pr.AT, pr.w, pr.lo, pr.hi)
+    z = feasibility_certificate(pr.AT, pr.w, pr.lo, pr.hi)
+    if t > 1e-6 * float(pr.hi.max()):
+        assert z is None
+    if t < -1e-3:
+        assert z is not None and separates(pr.AT, pr.w, pr.lo, pr.hi, z), t
+    w2 = pr.w + rng.normal(size=pr.w.size) * rng.choice([1e-3, 1.0, 30.0])
+    t2 = lp_margin(pr.AT, w2, pr.lo, pr.hi)
+    for cand in (z, rng.normal(size=pr.w.size), -pr.w):
+        if cand is not None and separates(pr.AT, w2, pr.lo, pr.hi, cand):
+            assert t2 < 0, (t2, cand)
 
 
 # ---- the distributor: no missed feasible wrench -------------------------------------------
