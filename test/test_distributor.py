@@ -60,10 +60,12 @@ def test_auto_reports_puncture_when_lp_feasible_and_nearest_corner_otherwise(bac
     if res.producer is Producer.PUNCTURE:
         assert res.wrench_met and res.status == "ok" and cls >= 0
         return
-    assert res.producer is Producer.NEAREST_CORNER and not res.wrench_met
-    if cls == 1:  # a puncture miss (its rate is measured in test_puncture)
+    if res.producer is Producer.FEASIBILITY_LP:  # a puncture miss the exact fallback closed
+        assert res.wrench_met and res.status == "ok" and cls >= 0
         assert puncture(pr.AT, pr.w, pr.lo, pr.hi) is None
         return
+    assert res.producer is Producer.NEAREST_CORNER and not res.wrench_met
+    assert cls <= 0, "a feasible wrench the exact fallback missed"
     assert res.status == "outside WFW"
     ref = nearest_corner_ref(pr.AT, pr.w, pr.lo, pr.hi, p)
     np.testing.assert_allclose(res.forces, ref, rtol=0, atol=1e-8 * float(pr.hi.max()))
