@@ -10,13 +10,18 @@ stand-in (/joint_states, effort commands) and the force node on forward kinemati
 own break detector. mode hardware: no sim; the force node on a real cell's /joint_states,
 breaks from its detector and from drive faults on /cdpr/cable_break (docs/cell.md). On this
 pip-only machine `python -m cdpr_tools.demo [--cell]` does the same without launch.
+
+The sim and the force node are required: when one exits (the sim at the end of its run, or
+on a bad configuration, exit 2), the launch stops the others with SIGINT, so the recorder
+closes its bag, as the demo does. The viz node and the recorder are not: their end leaves
+the control running (docs/cli.md).
 """
 
 from pathlib import Path
 
 from ament_index_python.packages import get_package_share_directory
 from launch import LaunchDescription
-from launch.actions import DeclareLaunchArgument
+from launch.actions import DeclareLaunchArgument, Shutdown
 from launch.conditions import IfCondition
 from launch.substitutions import LaunchConfiguration, PythonExpression
 from launch_ros.actions import Node
@@ -29,12 +34,20 @@ MODES = {
     "cell": {"interface": "cell", "state_source": "joint_states", "break": "detector"},
     "hardware": {"interface": "platform_state", "state_source": "joint_states", "break": "both"},
 }
+# IfCondition's words for true (evaluate_condition_expression: stripped, lower case): the
+# sim's listener count must count the recorder exactly when IfCondition starts it.
+TRUE_WORDS = ("true", "1")
 
 
 def _pick(key: str) -> PythonExpression:
     """The MODES entry of the chosen mode, as a launch-time expression."""
     table = {m: v[key] for m, v in MODES.items()}
     return PythonExpression([repr(table), "['", LaunchConfiguration("mode"), "']"])
+
+
+def _required(name: str) -> list[Shutdown]:
+    """on_exit of a node the run cannot go on without: end the launch (SIGINT to the rest)."""
+    return [Shutdown(reason=f"{name} exited")]
 
 
 def generate_launch_description() -> LaunchDescription:
@@ -49,7 +62,7 @@ def generate_launch_description() -> LaunchDescription:
         PythonExpression(
             [
                 "(1 if '", mode, "' == 'cell' else 2) + (1 if '", record,
-                "'.lower() == 'true' else 0)",
+                f"'.strip().lower() in {TRUE_WORDS!r} else 0)",
             ]
         ),
         value_type=int,
@@ -74,6 +87,7 @@ def generate_launch_description() -> LaunchDescription:
                 package="cdpr_control",
                 executable="sim_node",
                 name="cdpr_sim_node",
+                on_exit=_required("cdpr_sim_node"),
                 parameters=[
                     params,
                     {"wait_for_subscribers": listeners, "interface": _pick("interface")},
@@ -85,6 +99,7 @@ def generate_launch_description() -> LaunchDescription:
                 package="cdpr_control",
                 executable="force_node",
                 name="cdpr_force_node",
+                on_exit=_required("cdpr_force_node"),
                 parameters=[
                     params,
                     {"state_source": _pick("state_source"), "break_source": _pick("break")},
