@@ -118,6 +118,11 @@ def generate_launch_description() -> LaunchDescription:
                 package="cdpr_control",
                 executable="recorder",
                 name="cdpr_recorder",
+                # at the end launch sends SIGINT, then SIGTERM after sigterm_timeout (5 s by
+                # default) and SIGKILL after sigkill_timeout: on a loaded machine draining and
+                # closing the bag took longer than 5 s, so it gets 30 s for each step
+                sigterm_timeout="30",
+                sigkill_timeout="30",
                 parameters=[params],
                 output="screen",
                 condition=IfCondition(record),

@@ -18,6 +18,7 @@ A launch file using anything else fails here, so the stand-ins cannot drift sile
 from __future__ import annotations
 
 import configparser
+import functools
 import glob
 import math
 import runpy
@@ -48,6 +49,7 @@ RECORD_WORDS = ("true", "false", "True", "1", "0")  # IfCondition: stripped, low
 
 
 # -- setup.py / setup.cfg: what colcon installs ------------------------------------------------
+@functools.cache
 def setup_kwargs() -> dict[str, Any]:
     """The keyword arguments setup.py passes to setuptools.setup (run with setup() captured)."""
     import setuptools
@@ -252,6 +254,7 @@ class Launched:
     name: str
     params: dict[str, Any]  # its params-file section(s) merged with the launch overrides
     ends_launch: bool  # on_exit shuts the launch down
+    sigterm_timeout: float  # s from launch's SIGINT to its SIGTERM (launch's default: 5)
 
 
 def _section(data: dict[str, Any], name: str) -> dict[str, Any]:
@@ -314,6 +317,7 @@ def _launch_with_stand_ins(path: Path, args: dict[str, str]) -> tuple[list[Launc
                     name=name,
                     params=params,
                     ends_launch=any(isinstance(a, _Shutdown) for a in on_exit),
+                    sigterm_timeout=float(_text(kw.get("sigterm_timeout", "5"), ctx)),
                 )
             )
         else:
@@ -325,6 +329,7 @@ def _launch_with_launch_api(path: Path, args: dict[str, str]) -> tuple[list[Laun
     from launch import LaunchContext
     from launch.actions import DeclareLaunchArgument, Shutdown
     from launch.launch_description_sources import PythonLaunchDescriptionSource
+    from launch.utilities import perform_substitutions
     from launch_ros.actions import Node
 
     description = PythonLaunchDescriptionSource(str(path)).get_launch_description(LaunchContext())
@@ -352,6 +357,7 @@ def _launch_with_launch_api(path: Path, args: dict[str, str]) -> tuple[list[Laun
                     name=name,
                     params=params,
                     ends_launch=any(isinstance(a, Shutdown) for a in on_exit),
+                    sigterm_timeout=float(perform_substitutions(context, e.sigterm_timeout)),
                 )
             )
         else:
@@ -423,6 +429,11 @@ def launch_problems(path: Path, args: dict[str, str]) -> list[str]:
                 f"sim waits for {sim.params.get('wait_for_subscribers')} subscribers on "
                 f"{topic}, the launch starts {listeners}"
             )
+    rec = by_name.get("cdpr_recorder")
+    if rec is not None and rec.sigterm_timeout < 20.0:
+        problems.append(
+            f"the recorder gets {rec.sigterm_timeout} s to close its bag before SIGTERM"
+        )
     viz = by_name.get("cdpr_viz_node")
     if viz is not None and set(viz.params) - {s.name for s in VIZ_PARAMS}:
         problems.append(f"viz: unknown parameters {set(viz.params) - {s.name for s in VIZ_PARAMS}}")
@@ -488,6 +499,7 @@ def test_default_params_file_is_the_installed_rescue_yaml() -> None:
         ('"wait_for_subscribers": listeners', '"wait_for_subscriber": listeners', "unknown"),
         ("(1 if '\", mode, \"' == 'cell' else 2)", "(2)", "subscribers on /joint_states"),
         ('on_exit=_required("cdpr_sim_node"),', "", "the sim's exit does not end"),
+        ('sigterm_timeout="30",', "", "to close its bag"),
         ('"cell": {"interface": "cell"', '"cell": {"interface": "cel"', "rejects"),
     ],
 )
