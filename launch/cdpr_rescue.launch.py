@@ -50,6 +50,27 @@ def _required(name: str) -> list[Shutdown]:
     return [Shutdown(reason=f"{name} exited")]
 
 
+SIM_NODES = ["/cdpr_force_node", "/cdpr_sim_node", "/cdpr_viz_node"]
+HW_NODES = ["/cdpr_force_node"]
+
+
+def _recorder(params: LaunchConfiguration, condition: IfCondition, nodes: list[str]) -> Node:
+    return Node(
+        package="cdpr_control",
+        executable="recorder",
+        name="cdpr_recorder",
+        arguments=["--param-nodes", *nodes],
+        # at the end launch sends SIGINT, then SIGTERM after sigterm_timeout (5 s by default)
+        # and SIGKILL after sigkill_timeout: on a loaded machine draining and closing the bag
+        # took longer than 5 s, so it gets 30 s for each step
+        sigterm_timeout="30",
+        sigkill_timeout="30",
+        parameters=[params],
+        output="screen",
+        condition=condition,
+    )
+
+
 def generate_launch_description() -> LaunchDescription:
     share = Path(get_package_share_directory("cdpr_control"))
     params = LaunchConfiguration("params_file")
@@ -67,7 +88,9 @@ def generate_launch_description() -> LaunchDescription:
         ),
         value_type=int,
     )  # fmt: skip
-    with_sim = IfCondition(PythonExpression(["'", mode, "' != 'hardware'"]))
+    sim_mode = PythonExpression(["'", mode, "' != 'hardware'"])
+    with_sim = IfCondition(sim_mode)
+    recording = ["'", record, f"'.strip().lower() in {TRUE_WORDS!r}"]
     return LaunchDescription(
         [
             DeclareLaunchArgument(
@@ -114,18 +137,13 @@ def generate_launch_description() -> LaunchDescription:
                 output="screen",
                 condition=with_sim,  # it draws the sim's PlatformState
             ),
-            Node(
-                package="cdpr_control",
-                executable="recorder",
-                name="cdpr_recorder",
-                # at the end launch sends SIGINT, then SIGTERM after sigterm_timeout (5 s by
-                # default) and SIGKILL after sigkill_timeout: on a loaded machine draining and
-                # closing the bag took longer than 5 s, so it gets 30 s for each step
-                sigterm_timeout="30",
-                sigkill_timeout="30",
-                parameters=[params],
-                output="screen",
-                condition=IfCondition(record),
+            # the recorder stores the parameters of the nodes this mode starts (no sim, no viz
+            # node in hardware mode: asking for them would only end in a warning)
+            _recorder(
+                params, IfCondition(PythonExpression([*recording, " and ", sim_mode])), SIM_NODES
+            ),
+            _recorder(
+                params, IfCondition(PythonExpression([*recording, " and not ", sim_mode])), HW_NODES
             ),
         ]
     )

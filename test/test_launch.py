@@ -255,6 +255,7 @@ class Launched:
     params: dict[str, Any]  # its params-file section(s) merged with the launch overrides
     ends_launch: bool  # on_exit shuts the launch down
     sigterm_timeout: float  # s from launch's SIGINT to its SIGTERM (launch's default: 5)
+    arguments: list[str]  # its command-line arguments before --ros-args
 
 
 def _section(data: dict[str, Any], name: str) -> dict[str, Any]:
@@ -318,6 +319,7 @@ def _launch_with_stand_ins(path: Path, args: dict[str, str]) -> tuple[list[Launc
                     params=params,
                     ends_launch=any(isinstance(a, _Shutdown) for a in on_exit),
                     sigterm_timeout=float(_text(kw.get("sigterm_timeout", "5"), ctx)),
+                    arguments=[_text(a, ctx) for a in kw.get("arguments") or []],
                 )
             )
         else:
@@ -329,7 +331,7 @@ def _launch_with_launch_api(path: Path, args: dict[str, str]) -> tuple[list[Laun
     from launch import LaunchContext
     from launch.actions import DeclareLaunchArgument, Shutdown
     from launch.launch_description_sources import PythonLaunchDescriptionSource
-    from launch.utilities import perform_substitutions
+    from launch.utilities import normalize_to_list_of_substitutions, perform_substitutions
     from launch_ros.actions import Node
 
     description = PythonLaunchDescriptionSource(str(path)).get_launch_description(LaunchContext())
@@ -358,6 +360,10 @@ def _launch_with_launch_api(path: Path, args: dict[str, str]) -> tuple[list[Laun
                     params=params,
                     ends_launch=any(isinstance(a, Shutdown) for a in on_exit),
                     sigterm_timeout=float(perform_substitutions(context, e.sigterm_timeout)),
+                    arguments=[
+                        perform_substitutions(context, normalize_to_list_of_substitutions(a))
+                        for a in e._Node__arguments or []
+                    ],
                 )
             )
         else:
@@ -434,6 +440,14 @@ def launch_problems(path: Path, args: dict[str, str]) -> list[str]:
         problems.append(
             f"the recorder gets {rec.sigterm_timeout} s to close its bag before SIGTERM"
         )
+    if rec is not None:
+        a = rec.arguments
+        asked = set(a[a.index("--param-nodes") + 1 :]) if "--param-nodes" in a else set()
+        others = {"/" + n.name for n in nodes if n is not rec}
+        if asked != others:
+            problems.append(
+                f"the recorder asks {sorted(asked)} for parameters, started {sorted(others)}"
+            )
     viz = by_name.get("cdpr_viz_node")
     if viz is not None and set(viz.params) - {s.name for s in VIZ_PARAMS}:
         problems.append(f"viz: unknown parameters {set(viz.params) - {s.name for s in VIZ_PARAMS}}")
@@ -500,6 +514,11 @@ def test_default_params_file_is_the_installed_rescue_yaml() -> None:
         ("(1 if '\", mode, \"' == 'cell' else 2)", "(2)", "subscribers on /joint_states"),
         ('on_exit=_required("cdpr_sim_node"),', "", "the sim's exit does not end"),
         ('sigterm_timeout="30",', "", "to close its bag"),
+        (
+            'HW_NODES = ["/cdpr_force_node"]',
+            'HW_NODES = ["/cdpr_force_node", "/cdpr_sim_node"]',
+            "asks",
+        ),
         ('"cell": {"interface": "cell"', '"cell": {"interface": "cel"', "rejects"),
     ],
 )
