@@ -136,7 +136,7 @@ def delay_steps(delay: float, dt: float) -> int:
     """
     if not (math.isfinite(delay) and delay >= 0.0 and math.isfinite(dt) and dt > 0.0):
         raise InputError(f"sensor delay {delay} s / step {dt} s out of range")
-    return int(round(delay / dt))
+    return round(delay / dt)
 
 
 def tensions_from_efforts(winches: Sequence[Winch] | None, efforts: ArrayLike) -> FloatArray:

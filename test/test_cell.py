@@ -179,8 +179,11 @@ def test_delay_rounding_and_bad_parameters() -> None:
     assert delay_steps(0.0014, 0.001) == 1 and delay_steps(0.0016, 0.001) == 2
     with pytest.raises(InputError):
         delay_steps(-0.001, 0.001)
-    for bad in (dict(drum_inertia=0.0), dict(tension_noise=-1.0), dict(delay_steps=-1),
-                dict(drive_time_constant=math.nan), dict(drum_velocity_limit=math.inf)):  # fmt: skip
+    bad_values = [
+        dict(drum_inertia=0.0), dict(tension_noise=-1.0), dict(delay_steps=-1),
+        dict(drive_time_constant=math.nan), dict(drum_velocity_limit=math.inf),
+    ]  # fmt: skip
+    for bad in bad_values:
         with pytest.raises(InputError):
             CellParams(**bad)
 
