@@ -23,6 +23,7 @@ not: ``break_time`` and ``max_duration`` are measured in motion time (from the r
 
 from __future__ import annotations
 
+import array
 import math
 import os
 import signal
@@ -30,6 +31,7 @@ import threading
 import time
 from collections import deque
 from collections.abc import Callable
+from dataclasses import replace
 from typing import Any
 
 import numpy as np
@@ -44,12 +46,15 @@ from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.signals import SignalHandlerOptions
-from std_msgs.msg import UInt16
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray, UInt16
 
+from cdpr_core.cell import JointSample, WinchCell, tensions_from_efforts
 from cdpr_core.dynamics import (
     SimState,
     braked_step,
     break_cable,
+    effective_forces,
     euler_cromer_step,
     initial_state,
 )
@@ -71,6 +76,8 @@ from cdpr_ros_common.rt_io import SimIo
 from cdpr_ros_common.topics import (
     CABLE_BREAK,
     DIAGNOSTICS,
+    EFFORT_COMMANDS,
+    JOINT_STATES,
     REALTIME_QOS,
     REQUEST_BREAK,
     SETPOINT,
@@ -167,6 +174,18 @@ class SimNode(Node):
         self._reanchors = 0
         self._state_msg = self._new_state_msg()
         self._pub_state = self.create_publisher(PlatformState, STATE.name, STATE.qos)
+        self._rejected = 0  # commands dropped as malformed (setpoints or effort arrays)
+        self._window["rejected"] = 0
+        self._last_reject = ""
+        self._reject_cond = Condition("rejected commands", log)
+        # interface: the cell's drives and sensors (cell, both); setpoints in unless cell
+        self._interface = p.interface
+        self._setpoints_in = p.interface != "cell"
+        self._cell: WinchCell | None = None
+        self._sample: JointSample | None = None
+        self._pub_joints = None
+        if p.interface != "platform_state":
+            self._make_cell(p)
         self._pub_break = self.create_publisher(CableBreak, CABLE_BREAK.name, CABLE_BREAK.qos)
         self._pub_diag = self.create_publisher(DiagnosticArray, DIAGNOSTICS.name, DIAGNOSTICS.qos)
         self.create_timer(_STATUS_PERIOD_S, self._publish_status)
@@ -174,8 +193,13 @@ class SimNode(Node):
         self._raw_setpoint_sub = None
         self._warned: dict[str, float] = {}
         self.io_note = self._make_rt_io(p.rt_io)
-        if self._io is None:
+        if self._io is None and self._setpoints_in:
             self.create_subscription(WinchSetpoint, SETPOINT.name, self._on_setpoint, REALTIME_QOS)
+        if not self._setpoints_in:
+            # best effort keep last 16: a reliable default-QoS writer (`ros2 topic pub`) matches
+            self.create_subscription(
+                Float64MultiArray, EFFORT_COMMANDS.name, self._on_efforts, REALTIME_QOS
+            )
         self.create_subscription(
             UInt16, REQUEST_BREAK.name, self._on_request_break, REQUEST_BREAK.qos
         )
@@ -183,11 +207,33 @@ class SimNode(Node):
             self.get_logger().warning(f"cpu_affinity: {why}")
         self._thread = threading.Thread(target=self._run, name="cdpr_sim_step", daemon=True)
         start = "holding until the first setpoint" if p.hold_until_first_setpoint else "in f_min"
+        if self._cell is not None:
+            c = self._cell.params
+            self.io_note += (
+                f"; interface {p.interface}: /joint_states every step (sensor delay "
+                f"{c.delay_steps} steps)"
+                + (f", effort arrays on {EFFORT_COMMANDS.name}" if p.interface == "cell" else "")
+            )
         self.get_logger().info(
             f"robot {robot.name} (dof {robot.dof}, {robot.m} cables) from "
             f"{resolve_robot_file(p.robot_file)}; "
             f"dt {p.step_size} s, x0 {np.round(x0, 6).tolist()}, {start}; I/O: {self.io_note}"
         )
+
+    def _make_cell(self, p: Params) -> None:
+        """The drives and sensors of the winch cell, holding f_min from the start (the
+        tension the sim hangs the platform in: no fake slack cable before the first
+        command), and the /joint_states publisher with its preallocated message."""
+        robot = self.robot
+        self._cell = WinchCell(robot, p.cell_params(), robot.f_min, self.latest_state)
+        self._sample = self._cell.sense(robot, self.latest_state, 0.0)
+        self._pub_joints = self.create_publisher(JointState, JOINT_STATES.name, JOINT_STATES.qos)
+        self._joint_msg = JointState()
+        self._joint_msg.name = [w.joint for w in robot.winches]
+        m = robot.m
+        tol = 1e-9 * np.maximum(robot.f_max, 1.0)
+        self._tension_range = (-tol, robot.f_max + tol)  # a command outside: rejected
+        self._m = m
 
     def _make_rt_io(self, choice: str) -> str:
         """The compiled setpoint take and state publish when chosen and built (the force
@@ -220,6 +266,8 @@ class SimNode(Node):
                 return SetParametersResult(successful=False, reason=str(err))
         merged = {**self._values, **candidate}
         checked = merged if robot is not self._robot else candidate
+        if "interface" in candidate and "robot_file" in merged:  # names the file
+            checked = {**checked, "robot_file": merged["robot_file"]}
         reason = check_params(checked, robot)
         return SetParametersResult(successful=reason is None, reason=reason or "")
 
@@ -243,7 +291,33 @@ class SimNode(Node):
             self._reject("NaN/Inf force")
             return
         stamp = msg.state_stamp.sec * 1_000_000_000 + msg.state_stamp.nanosec
-        self._accept(f, msg.method, stamp, bool(np.any(f < 0.0)))
+        safe_hold = msg.method == WinchSetpoint.METHOD_SAFE_HOLD
+        self._accept(f, safe_hold, stamp, bool(np.any(f < 0.0)))
+
+    def _on_efforts(self, msg: Float64MultiArray) -> None:
+        """An effort array (cable order, the joints' effort unit): validated, converted to
+        tensions [N], held as the newest command. It carries no stamp: it is judged by
+        arrival (it answers the latest joint state published before it came)."""
+        e = np.array(msg.data, dtype=float)
+        m = self._m
+        if e.shape != (m,):
+            self._reject(f"{e.size} efforts for {m} cables", "size")
+            return
+        if not np.all(np.isfinite(e)):
+            self._reject(f"NaN/Inf effort {e.tolist()}", "nan")
+            return
+        f = tensions_from_efforts(self.robot.winches, e)
+        lo, hi = self._tension_range
+        bad = np.flatnonzero((f < lo) | (f > hi))
+        if bad.size:
+            i = int(bad[0])
+            self._reject(
+                f"cable {i} ({self.robot.winches[i].joint}): effort {e[i]:.6g} is a tension of "
+                f"{f[i]:.6g} N outside [0, f_max {self.robot.f_max[i]:.6g}] N",
+                "range",
+            )
+            return
+        self._accept(np.maximum(f, 0.0), False, self._awaited_stamp_ns, False)
 
     def _take_setpoints(self) -> None:
         """The compiled twin of _on_setpoint: the newest valid setpoint, taken in the
@@ -256,15 +330,23 @@ class SimNode(Node):
         self._older_setpoints += c.older
         self._stale_setpoints += c.stale
         if f is not None:
-            self._accept(f, c.method, c.state_stamp_ns, bool(c.negative))
+            safe_hold = c.method == WinchSetpoint.METHOD_SAFE_HOLD
+            self._accept(f, safe_hold, c.state_stamp_ns, bool(c.negative))
 
-    def _reject(self, why: str) -> None:
+    def _reject(self, why: str, kind: str | None = None) -> None:
+        """Count a dropped command and warn, throttled per kind (default: the reason)."""
+        self._rejected += 1
+        self._last_reject = why
+        key = kind or why
         now = time.monotonic()  # throttled per reason: one call site, several reasons
-        if now - self._warned.get(why, -math.inf) >= _WARN_PERIOD_S:
-            self._warned[why] = now
-            self.get_logger().warning(f"setpoint rejected: {why}; keeping the previous command")
+        if now - self._warned.get(key, -math.inf) >= _WARN_PERIOD_S:
+            self._warned[key] = now
+            what = "setpoint" if self._setpoints_in else "effort array"
+            self.get_logger().warning(
+                f"{what} rejected: {why}; keeping the previous command ({self._rejected} so far)"
+            )
 
-    def _accept(self, f: FloatArray, method: int, state_stamp_ns: int, negative: bool) -> None:
+    def _accept(self, f: FloatArray, safe_hold: bool, state_stamp_ns: int, negative: bool) -> None:
         """Hold a setpoint if it is fresh by content: computed from a state at most
         max_command_age older than the latest published one, and no older than the held
         one's. Only fresh setpoints feed the drive watchdog and answer the lockstep."""
@@ -275,10 +357,9 @@ class SimNode(Node):
             )
         self._setpoints_seen += 1
         if self._command is None and (
-            method == WinchSetpoint.METHOD_SAFE_HOLD
-            or self._pub_state.get_subscription_count() < self.rt_params.wait_for_subscribers
+            safe_hold or self._listeners() < self.rt_params.wait_for_subscribers
         ):
-            self._safe_holds_seen += method == WinchSetpoint.METHOD_SAFE_HOLD
+            self._safe_holds_seen += safe_hold
             return  # controller without state yet, or a listener not matched: keep holding
         if (self._awaited_stamp_ns - state_stamp_ns) * 1e-9 > self.rt_params.max_command_age:
             self._stale_setpoints += 1  # a backlog's answer to a long-gone state
@@ -292,6 +373,11 @@ class SimNode(Node):
         # Lockstep: the answer to the latest state is in; the stepping thread may go on.
         if state_stamp_ns >= self._awaited_stamp_ns:
             self._answered.set()
+
+    def _listeners(self) -> int:
+        """Subscribers matched on the controller's input: /joint_states in cell mode."""
+        pub = self._pub_state if self._setpoints_in else self._pub_joints
+        return pub.get_subscription_count()
 
     def _on_request_break(self, msg: UInt16) -> None:
         if not 0 <= msg.data < self.robot.m:
@@ -334,6 +420,9 @@ class SimNode(Node):
         stamp0 = self.get_clock().now().nanoseconds
         # A break at t = 0 happened before the motion: the first state says so.
         self.latest_state = self._scheduled_break(self.rt_params, self.latest_state, dt, stamp0)
+        if self._cell is not None:
+            self._sample = self._cell.sense(self.robot, self.latest_state, 0.0)
+            self._publish_joints(stamp0)
         self._publish_state(stamp0)
         rtf = self.rt_params.realtime_factor
         anchor = deadline = time.monotonic_ns()
@@ -347,11 +436,13 @@ class SimNode(Node):
                 if late > _MAX_LAG_S * 1e9 or p.realtime_factor != rtf:
                     self._reanchors += late > _MAX_LAG_S * 1e9
                     rtf, anchor, anchor_step = p.realtime_factor, now, self.step
-                if self._io is not None:
+                if self._io is not None and self._setpoints_in:
                     self._take_setpoints()
                 self._step_once(p, dt, stamp0 + self.step * dt_ns)
                 self._track_goal(p)
                 self.step += 1
+                if self._cell is not None:  # every step, before the state: the input first
+                    self._publish_joints(stamp0 + self.step * dt_ns)
                 if self.step % p.publish_every == 0:
                     self._publish_state(stamp0 + self.step * dt_ns)
                 if p.max_duration > 0.0 and self.latest_state.t >= p.max_duration - 0.5 * dt:
@@ -368,7 +459,7 @@ class SimNode(Node):
                 # In a fault reaction the sim runs on at real time: waiting for a controller
                 # that is gone would only slow the world down (0.05x in the 0.3.2 issue).
                 if p.lockstep_timeout > 0.0 and held and not self._fault.active:
-                    if self._io is not None and not self._answered.is_set():
+                    if self._io is not None and self._setpoints_in and not self._answered.is_set():
                         self._take_setpoints()  # an answer already here is no wait
                     if not self._answered.is_set():
                         # Only a wait that blocks pauses wall time: re-anchoring after every
@@ -417,11 +508,14 @@ class SimNode(Node):
         if self._command is not None:
             return ""
         want = self.rt_params.wait_for_subscribers
-        matched = self._pub_state.get_subscription_count()
+        matched = self._listeners()
+        topic = STATE.name if self._setpoints_in else JOINT_STATES.name
         if matched < want:
-            return f"waiting for {want} subscribers on {STATE.name} ({matched} matched)"
+            return f"waiting for {want} subscribers on {topic} ({matched} matched)"
         if self._safe_holds_seen and self._safe_holds_seen == self._setpoints_seen:
             return "waiting for a setpoint that is not a safe hold (the controller holds)"
+        if not self._setpoints_in:
+            return f"waiting for the first effort array on {EFFORT_COMMANDS.name}"
         return f"waiting for the first setpoint on {SETPOINT.name}"
 
     def hold_reason(self, p: Params) -> str:
@@ -437,8 +531,8 @@ class SimNode(Node):
 
     def _wait_answer(self, timeout: float) -> bool:
         """Wait until the setpoint answering the latest state is in (lockstep)."""
-        if self._io is None:
-            return self._answered.wait(timeout)
+        if self._io is None or not self._setpoints_in:
+            return self._answered.wait(timeout)  # set by the subscription callback
         end = time.monotonic() + timeout
         while not self._answered.is_set() and time.monotonic() < end:
             if self._io.wait(end):
@@ -489,17 +583,32 @@ class SimNode(Node):
             state = self._break(state, index, reason, stamp_ns)
         state = self._scheduled_break(p, state, dt, stamp_ns)
         command = self._drive_command(p, stamp_ns)
+        cell = self._cell
+        locked = False
         if command is None:
             # Held before the first setpoint (motion time stands still), or braked.
-            self.latest_state = state if self._command is None else braked_step(state, dt)
-            return
-        try:
-            self.latest_state = euler_cromer_step(self.robot, state, command, dt)
-        except CdprError as err:
-            self.latest_state = state  # e.g. the platform reached an anchor: freeze there
-            self.get_logger().error(
-                f"step {self.step} not integrated: {err}", throttle_duration_sec=_WARN_PERIOD_S
-            )
+            if self._command is None:
+                self.latest_state = state
+                if cell is not None and not self._setpoints_in:  # the drives hold theirs
+                    forces = effective_forces(cell.tension, state.intact)
+                    self.latest_state = replace(state, applied_forces=forces)
+            else:
+                self.latest_state, locked = braked_step(state, dt), True
+        else:
+            if cell is not None and not self._setpoints_in:
+                command = cell.drive(command, dt)  # the tension the drives produce
+            elif cell is not None:
+                cell.set_tension(command)  # both: today's plant, the drives follow at once
+            try:
+                self.latest_state = euler_cromer_step(self.robot, state, command, dt)
+            except CdprError as err:
+                self.latest_state = state  # e.g. the platform reached an anchor: freeze there
+                self.get_logger().error(
+                    f"step {self.step} not integrated: {err}",
+                    throttle_duration_sec=_WARN_PERIOD_S,
+                )
+        if cell is not None:  # the drums follow (a broken one runs away), then measured
+            self._sample = cell.sense(self.robot, self.latest_state, dt, locked)
 
     def _scheduled_break(self, p: Params, state: SimState, dt: float, stamp_ns: int) -> SimState:
         """``state`` with the scheduled break applied once its time has come."""
@@ -529,10 +638,35 @@ class SimNode(Node):
         msg.dof = self.robot.dof
         return msg
 
+    def _publish_joints(self, stamp_ns: int) -> None:
+        """The cell's sensor sample as /joint_states, stamped as the step's PlatformState;
+        in cell mode it is what the lockstep waits for an answer to (1 kHz thread)."""
+        s = self._sample
+        if not self._setpoints_in:
+            self._answered.clear()
+            self._awaited_stamp_ns = stamp_ns
+        if not (
+            np.all(np.isfinite(s.position))
+            and np.all(np.isfinite(s.velocity))
+            and np.all(np.isfinite(s.effort))
+        ):
+            self.get_logger().error(
+                f"joint state of step {self.step} not finite: not published",
+                throttle_duration_sec=_WARN_PERIOD_S,
+            )
+            return
+        msg = self._joint_msg
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
+        msg.position = array.array("d", s.position.tobytes())
+        msg.velocity = array.array("d", s.velocity.tobytes())
+        msg.effort = array.array("d", s.effort.tobytes())
+        self._pub_joints.publish(msg)
+
     def _publish_state(self, stamp_ns: int) -> None:
         """Fill the preallocated message from latest_state and publish (1 kHz thread)."""
-        self._answered.clear()
-        self._awaited_stamp_ns = stamp_ns
+        if self._setpoints_in:
+            self._answered.clear()
+            self._awaited_stamp_ns = stamp_ns
         age, drive = self._applied_age, self._drive_state
         if self._io is not None:
             self._io.publish_state(
@@ -553,6 +687,12 @@ class SimNode(Node):
         span = max(now - win["t"], 1e-9)
         stale = self._stale_setpoints - win["stale"]
         misses = self._lockstep_misses - win["misses"]
+        rejected = self._rejected - win["rejected"]
+        self._reject_cond.update(
+            rejected > 0,
+            f"{rejected} malformed commands in {span:.1f} s dropped, never applied "
+            f"(last: {self._last_reject})",
+        )
         self._stale_cond.update(
             stale > 0,
             f"{stale} setpoints in {span:.1f} s were computed from states more than "
@@ -578,10 +718,10 @@ class SimNode(Node):
                 f"{self._fault.what} ({faults} times in {span:.1f} s, {now_text}): "
                 f"{self._fault.detail}"
             )
-        elif self._stale_cond.active or self._miss_cond.active:
+        elif self._stale_cond.active or self._miss_cond.active or self._reject_cond.active:
             status.level = DiagnosticStatus.WARN
             status.message = "; ".join(
-                c.detail for c in (self._stale_cond, self._miss_cond) if c.active
+                c.detail for c in (self._stale_cond, self._miss_cond, self._reject_cond) if c.active
             )
         else:
             status.level = DiagnosticStatus.OK
@@ -599,6 +739,8 @@ class SimNode(Node):
             KeyValue(key="lockstep_waits", value=str(self._lockstep_waits)),
             KeyValue(key="lockstep_timeouts", value=str(self._lockstep_misses)),
             KeyValue(key="watchdog_faults", value=str(self._fault.episodes)),
+            KeyValue(key="rejected_commands", value=str(self._rejected)),
+            KeyValue(key="interface", value=self._interface),
             KeyValue(key="steps", value=str(self.step)),
             KeyValue(key="goal_reached", value=str(since is not None).lower()),
             KeyValue(key="goal_distance_m", value=f"{self.goal_distance:.6f}"),
@@ -607,7 +749,7 @@ class SimNode(Node):
         ]
         win.update(
             stale=self._stale_setpoints, misses=self._lockstep_misses,
-            faults=self._fault.episodes, max_age=0.0, t=now,
+            faults=self._fault.episodes, max_age=0.0, t=now, rejected=self._rejected,
         )  # fmt: skip
         arr = DiagnosticArray(status=[status])
         arr.header.stamp = self.get_clock().now().to_msg()

@@ -7,6 +7,7 @@ Plain Python: callable without rclpy (a params-file linter, the tests).
 from __future__ import annotations
 
 import array
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Any
@@ -14,16 +15,26 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
+from cdpr_core.cell import CellParams, delay_steps
 from cdpr_core.dynamics import initial_state
 from cdpr_core.errors import CdprError
 from cdpr_core.robot import RobotModel, load_robot, resolve_robot_file
 from cdpr_ros_common.realtime import check_cpus
 from cdpr_ros_common.ros_params import ParamSpec, check_value
 
-__all__ = ["FAULT_REACTIONS", "PARAMS", "Params", "check_params", "default_pose", "load"]
+__all__ = [
+    "FAULT_REACTIONS",
+    "INTERFACES",
+    "PARAMS",
+    "Params",
+    "check_params",
+    "default_pose",
+    "load",
+]
 
 FloatArray = NDArray[np.float64]
 FAULT_REACTIONS = ("brake", "min_tension", "hold_last")
+INTERFACES = ("platform_state", "cell", "both")
 
 
 PARAMS: tuple[ParamSpec, ...] = (
@@ -250,6 +261,124 @@ PARAMS: tuple[ParamSpec, ...] = (
         high=1.0e3,
         low_open=True,
     ),
+    ParamSpec(
+        "interface",
+        "string",
+        "platform_state",
+        "What the sim talks: 'platform_state' (PlatformState out, WinchSetpoint forces in, "
+        "applied at once), 'cell' (a ros2_control winch cell: sensor_msgs/JointState on "
+        "/joint_states every step, Float64MultiArray joint efforts in on "
+        "/winch_effort_controller/commands through the drive model; PlatformState and "
+        "CableBreak still published as ground truth), 'both' (platform_state plus "
+        "/joint_states); cell and both need the robot's 'winches' section [-]",
+        unit="",
+        choices=INTERFACES,
+        read_only=True,
+    ),
+    ParamSpec(
+        "drive_time_constant",
+        "double",
+        0.002,
+        "Cell drives: time constant T of the first-order lag of the produced cable tension "
+        "behind the commanded one (2 ms: a ~1 kHz current loop plus the drive train's "
+        "compliance); 0 = no lag [s]",
+        unit="",
+        low=0.0,
+        high=1.0,
+        read_only=True,
+    ),
+    ParamSpec(
+        "drive_force_rate_limit",
+        "double",
+        1.0e5,
+        "Cell drives: limit of the tension's rate of change (1e5 N/s = 100 N per ms: binds "
+        "only on steps larger than the lag asks for, 25 kN/s for 50 N at T = 2 ms) [N/s]",
+        unit="",
+        low=0.0,
+        high=1.0e9,
+        low_open=True,
+        read_only=True,
+    ),
+    ParamSpec(
+        "drum_velocity_limit",
+        "double",
+        100.0,
+        "Cell drives: speed limit of a drum; an unloaded drum after a break runs away up to "
+        "it (100 rad/s ~ 950 rpm, a small servo's rated speed) [rad/s]",
+        unit="",
+        low=0.0,
+        high=1.0e5,
+        low_open=True,
+        read_only=True,
+    ),
+    ParamSpec(
+        "drum_inertia",
+        "double",
+        1.0e-4,
+        "Cell drives: inertia I of drum and rotor; after a break I q_ddot = tau, the last "
+        "drive torque (1e-4: a 0.03 m aluminium drum and a ~100 W rotor) [kg m^2]",
+        unit="",
+        low=0.0,
+        high=100.0,
+        low_open=True,
+        read_only=True,
+    ),
+    ParamSpec(
+        "tension_noise",
+        "double",
+        0.5,
+        "Cell sensors: standard deviation of the Gaussian noise on the measured tension, "
+        "reported as effort in the joint's unit (0.5 N: a drive's torque estimate or a "
+        "small load cell on a 5-50 N cable) [N]",
+        unit="",
+        low=0.0,
+        high=1.0e4,
+        read_only=True,
+    ),
+    ParamSpec(
+        "encoder_resolution",
+        "double",
+        2.0 * math.pi / 2**16,
+        "Cell sensors: quantum of the measured joint position (2 pi / 2**16: a 16-bit "
+        "encoder, 2.9 um of cable on a 0.03 m drum); 0 = not quantised [rad]",
+        unit="",
+        low=0.0,
+        high=1.0,
+        read_only=True,
+    ),
+    ParamSpec(
+        "velocity_noise",
+        "double",
+        0.01,
+        "Cell sensors: standard deviation of the Gaussian noise on the measured joint "
+        "velocity (0.01 rad/s: a filtered derivative of a 16-bit encoder) [rad/s]",
+        unit="",
+        low=0.0,
+        high=1.0e3,
+        read_only=True,
+    ),
+    ParamSpec(
+        "sensor_delay",
+        "double",
+        0.001,
+        "Cell sensors: the joint state published at a step holds the values measured this "
+        "long before, stamped now; rounded to whole steps (1 ms: one EtherCAT cycle) [s]",
+        unit="",
+        low=0.0,
+        high=1.0,
+        read_only=True,
+    ),
+    ParamSpec(
+        "noise_seed",
+        "int",
+        0,
+        "Cell sensors: seed of the noise generator, for reproducible runs; -1 = fresh "
+        "entropy each run [-]",
+        unit="",
+        low=-1,
+        high=2**31 - 1,
+        read_only=True,
+    ),
 )
 _SPECS = {s.name: s for s in PARAMS}
 
@@ -280,6 +409,30 @@ class Params:
     frame_id: str
     goal_pose: tuple[float, ...]
     goal_tolerance: float
+    interface: str
+    drive_time_constant: float
+    drive_force_rate_limit: float
+    drum_velocity_limit: float
+    drum_inertia: float
+    tension_noise: float
+    encoder_resolution: float
+    velocity_noise: float
+    sensor_delay: float
+    noise_seed: int
+
+    def cell_params(self) -> CellParams:
+        """The drive and sensor model of ``interface: cell`` / ``both``."""
+        return CellParams(
+            drive_time_constant=self.drive_time_constant,
+            drive_force_rate_limit=self.drive_force_rate_limit,
+            drum_velocity_limit=self.drum_velocity_limit,
+            drum_inertia=self.drum_inertia,
+            tension_noise=self.tension_noise,
+            encoder_resolution=self.encoder_resolution,
+            velocity_noise=self.velocity_noise,
+            delay_steps=delay_steps(self.sensor_delay, self.step_size),
+            seed=None if self.noise_seed < 0 else self.noise_seed,
+        )
 
     @classmethod
     def from_values(cls, values: Mapping[str, Any]) -> Params:
@@ -340,6 +493,12 @@ def check_params(values: Mapping[str, Any], robot: RobotModel | None) -> str | N
         return (
             f"break_cable = {values['break_cable']} is unknown: robot {robot.name} has "
             f"cables 0 .. {robot.m - 1}"
+        )
+    if values.get("interface", "platform_state") != "platform_state" and robot.winches is None:
+        where = resolve_robot_file(values["robot_file"]) if "robot_file" in values else robot.name
+        return (
+            f"interface '{values['interface']}' needs the robot's joints: the robot file "
+            f"{where} has no 'winches' section"
         )
     return None
 
