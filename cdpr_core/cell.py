@@ -41,7 +41,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from cdpr_core.dynamics import SimState
 from cdpr_core.errors import InputError
-from cdpr_core.forward_kinematics import cable_lengths, length_jacobian
+from cdpr_core.forward_kinematics import _lengths_and_jacobian
 from cdpr_core.robot import RobotModel, Winch, effort_from_tension, tension_from_effort
 
 __all__ = [
@@ -169,13 +169,13 @@ def drive_step(
     >>> drive_step(np.array([0.0]), [10.0], 0.001, 0.0, 2000.0)  # 2 N per ms
     array([2.])
     """
-    fc = np.nan_to_num(np.asarray(command, dtype=float), nan=0.0, posinf=0.0, neginf=0.0)
-    fc = np.maximum(fc, 0.0)
+    fc = np.asarray(command, dtype=float)
+    fc = np.where(np.isfinite(fc) & (fc > 0.0), fc, 0.0)  # (np.nan_to_num: 3x slower)
     decay = math.exp(-dt / time_constant) if time_constant > 0.0 else 0.0
     change = (fc - tension) * (1.0 - decay)
     if math.isfinite(rate_limit):
         step = rate_limit * dt
-        change = np.clip(change, -step, step)
+        change = np.minimum(np.maximum(change, -step), step)
     return np.maximum(tension + change, 0.0)
 
 
@@ -222,7 +222,10 @@ class WinchCell:
         self._r = np.array([w.length_per_rad for w in self.winches])
         self._sign = np.array([float(w.sign) for w in self.winches])
         self._l0 = np.array([w.length_at_zero for w in self.winches])
-        self._load_cell = np.array([w.tension_source == "load_cell" for w in self.winches])
+        load_cell = np.array([w.tension_source == "load_cell" for w in self.winches])
+        # effort_from_tension, vectorised: load_cell -> f, drum_torque -> -sign f r
+        self._effort_per_n = np.where(load_cell, 1.0, -self._sign * self._r)
+        self._q_per_m = self._sign / self._r  # joint_from_cable_length: q = sign (l - l_0) / r
         self.q, self.q_dot = self._follow(robot, state)
         self.runaway = np.zeros(m, dtype=bool)
         self._rng = np.random.default_rng(params.seed)
@@ -253,9 +256,9 @@ class WinchCell:
     # ------------------------------------------------------------------ drums, sensors
 
     def _follow(self, robot: RobotModel, state: SimState) -> tuple[FloatArray, FloatArray]:
-        lengths = cable_lengths(robot, state.x)
-        rates = length_jacobian(robot, state.x) @ state.x_dot
-        return self._sign * (lengths - self._l0) / self._r, self._sign * rates / self._r
+        lengths, jac = _lengths_and_jacobian(robot, state.x, 1e-9)  # one pass, eq. 1-3
+        rates = jac @ state.x_dot
+        return self._q_per_m * (lengths - self._l0), self._q_per_m * rates
 
     def _acting(self, intact: BoolArray) -> FloatArray:
         return np.where(intact, self.tension, 0.0)
@@ -266,18 +269,19 @@ class WinchCell:
         """Move the drums to ``state`` (the platform after a step of dt [s]; a broken
         cable's drum runs away, locked drums stand) and return the delayed, noisy sample."""
         q, q_dot = self._follow(robot, state)
-        broken = ~state.intact
-        p = self.params
-        torque = self.drum_torque()
-        self.runaway |= broken  # from the drum's motion just before the break on
-        for i in np.flatnonzero(broken):
-            if locked:
-                q[i], q_dot[i] = self.q[i], 0.0
-            else:
-                q[i], q_dot[i] = runaway_step(
-                    float(self.q[i]), float(self.q_dot[i]), float(torque[i]), dt,
-                    p.drum_inertia, p.drum_velocity_limit,
-                )  # fmt: skip
+        if not state.intact.all():
+            broken = ~state.intact
+            p = self.params
+            torque = self.drum_torque()
+            self.runaway |= broken  # from the drum's motion just before the break on
+            for i in np.flatnonzero(broken):
+                if locked:
+                    q[i], q_dot[i] = self.q[i], 0.0
+                else:
+                    q[i], q_dot[i] = runaway_step(
+                        float(self.q[i]), float(self.q_dot[i]), float(torque[i]), dt,
+                        p.drum_inertia, p.drum_velocity_limit,
+                    )  # fmt: skip
         self.q, self.q_dot = q, q_dot
         self._ring.append((q, q_dot, self._acting(state.intact)))
         return self._emit(*self._ring[0])
@@ -286,11 +290,10 @@ class WinchCell:
         p, m = self.params, q.size
         res = p.encoder_resolution
         pos = np.round(q / res) * res if res > 0.0 else q.copy()
-        vel = q_dot + (self._rng.normal(0.0, p.velocity_noise, m) if p.velocity_noise else 0.0)
-        f_meas = f + (self._rng.normal(0.0, p.tension_noise, m) if p.tension_noise else 0.0)
-        # effort_from_tension, vectorised: load_cell -> f, drum_torque -> -sign f r
-        effort = np.where(self._load_cell, f_meas, -self._sign * f_meas * self._r)
-        return JointSample(pos, vel, effort)
+        noise = self._rng.standard_normal(2 * m)  # one draw for both: half the call cost
+        vel = q_dot + p.velocity_noise * noise[:m]
+        f_meas = f + p.tension_noise * noise[m:]
+        return JointSample(pos, vel, f_meas * self._effort_per_n)
 
     def lengths_of(self, position: ArrayLike) -> FloatArray:
         """Cable lengths [m] of joint positions [rad] (robot.cable_length_from_joint)."""

@@ -226,6 +226,10 @@ class SimNode(Node):
         command), and the /joint_states publisher with its preallocated message."""
         robot = self.robot
         self._cell = WinchCell(robot, p.cell_params(), robot.f_min, self.latest_state)
+        if p.interface == "cell":  # the ground truth's forces from the first state on
+            state = self.latest_state
+            forces = effective_forces(self._cell.tension, state.intact)
+            self.latest_state = replace(state, applied_forces=forces)
         self._sample = self._cell.sense(robot, self.latest_state, 0.0)
         self._pub_joints = self.create_publisher(JointState, JOINT_STATES.name, JOINT_STATES.qos)
         self._joint_msg = JointState()

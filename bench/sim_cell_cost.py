@@ -1,0 +1,168 @@
+"""Per-step CPU cost of the sim's cell interface (the sim shares CPU 0 with the recorder).
+
+Two figures:
+
+1. In process, no DDS: microseconds per call of today's plant step (euler_cromer_step)
+   and of what ``interface: cell`` adds per step (WinchCell.drive + WinchCell.sense, and
+   filling the JointState message), median of many calls; printed with their ratio.
+2. The running node: ``sim_node`` as a child process in each interface, with a controller
+   stand-in in this process that answers every state it reads (cell: an effort array per
+   joint state; platform_state: a WinchSetpoint per PlatformState) and reads the other
+   stream too, like the recorder. The child's CPU time (utime + stime from /proc) over a
+   window after the start, divided by the steps it made in that window (PlatformState.step):
+   CPU per step [us], the difference of the two modes being the cell's cost.
+
+Run: .venv/bin/python bench/sim_cell_cost.py [--robot paper_r2_frame] [--seconds 6]
+"""
+
+from __future__ import annotations
+
+import argparse
+import array
+import os
+import signal
+import subprocess
+import time
+
+import numpy as np
+
+from cdpr_core.cell import CellParams, WinchCell, efforts_from_tensions
+from cdpr_core.dynamics import euler_cromer_step, initial_state
+from cdpr_core.robot import load_robot, resolve_robot_file
+from cdpr_sim_node.params import default_pose
+from cdpr_tools.procs import executable, free_domain_id, ros_env
+
+DT = 0.001
+
+
+def _median_us(fn, calls: int) -> float:
+    times = np.empty(calls)
+    for i in range(calls):
+        t0 = time.perf_counter_ns()
+        fn()
+        times[i] = time.perf_counter_ns() - t0
+    return float(np.median(times)) * 1e-3
+
+
+def in_process(robot_name: str, calls: int) -> None:
+    from sensor_msgs.msg import JointState
+
+    robot = load_robot(resolve_robot_file(robot_name))
+    state = initial_state(robot, default_pose(robot))
+    cell = WinchCell(robot, CellParams(), robot.f_min, state)
+    f = np.full(robot.m, 0.5 * (robot.f_min[0] + robot.f_max[0]))
+    msg = JointState()
+    msg.name = [w.joint for w in robot.winches]
+    sample = cell.sense(robot, state, DT)
+
+    def fill() -> None:
+        msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(time.time_ns(), 10**9)
+        msg.position = array.array("d", sample.position.tobytes())
+        msg.velocity = array.array("d", sample.velocity.tobytes())
+        msg.effort = array.array("d", sample.effort.tobytes())
+
+    plant = _median_us(lambda: euler_cromer_step(robot, state, f, DT), calls)
+    drive = _median_us(lambda: cell.drive(f, DT), calls)
+    sense = _median_us(lambda: cell.sense(robot, state, DT), calls)
+    msg_us = _median_us(fill, calls)
+    added = drive + sense + msg_us
+    print(f"in process ({robot.name}, median of {calls} calls):")
+    print(f"  plant step (euler_cromer_step)  {plant:7.1f} us")
+    print(f"  + drive (WinchCell.drive)       {drive:7.1f} us")
+    print(f"  + drums, sensors (sense)        {sense:7.1f} us")
+    print(f"  + JointState fill               {msg_us:7.1f} us")
+    print(f"  cell adds {added:.1f} us per step = {added / plant:.2f}x the plant step")
+
+
+def _cpu_s(pid: int) -> float:
+    with open(f"/proc/{pid}/stat") as fh:
+        fields = fh.read().rsplit(")", 1)[1].split()
+    return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
+
+
+def node_run(robot_name: str, interface: str, seconds: float) -> tuple[float, int]:
+    """CPU per step [us] of the sim node and the steps measured."""
+    import rclpy
+    from rclpy.executors import SingleThreadedExecutor
+    from sensor_msgs.msg import JointState
+    from std_msgs.msg import Float64MultiArray
+
+    from cdpr_msgs.msg import PlatformState, WinchSetpoint
+    from cdpr_ros_common.topics import EFFORT_COMMANDS, JOINT_STATES, SETPOINT, STATE
+
+    robot = load_robot(resolve_robot_file(robot_name))
+    domain = free_domain_id()
+    env = ros_env(domain)
+    cmd = [*executable("sim_node"), "--ros-args", "-p", f"robot_file:={robot_name}",
+           "-p", f"interface:={interface}", "-p", "fault_reaction:=hold_last",
+           "-p", "max_command_age:=5.0", "-p", f"max_duration:={seconds + 30}"]  # fmt: skip
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    ctx = rclpy.Context()
+    rclpy.init(context=ctx, domain_id=domain)
+    node = rclpy.create_node("cell_cost_probe", context=ctx)
+    ex = SingleThreadedExecutor(context=ctx)
+    ex.add_node(node)
+    steps: list[int] = []
+    f = np.full(robot.m, 0.2 * robot.f_max[0])
+    efforts = efforts_from_tensions(robot.winches, f).tolist()
+    effort_pub = node.create_publisher(Float64MultiArray, EFFORT_COMMANDS.name, 10)
+    sp_pub = node.create_publisher(WinchSetpoint, SETPOINT.name, SETPOINT.qos)
+
+    def on_state(msg: PlatformState) -> None:
+        steps.append(msg.step)
+        if interface != "cell":
+            sp_pub.publish(WinchSetpoint(state_stamp=msg.header.stamp, forces=f.tolist(),
+                                         cable_active=[True] * robot.m))  # fmt: skip
+
+    def on_joints(_msg: JointState) -> None:
+        if interface == "cell":
+            effort_pub.publish(Float64MultiArray(data=efforts))
+
+    node.create_subscription(PlatformState, STATE.name, on_state, STATE.qos)
+    node.create_subscription(JointState, JOINT_STATES.name, on_joints, JOINT_STATES.qos)
+    try:
+        end = time.monotonic() + 30.0
+        while not steps and time.monotonic() < end:
+            ex.spin_once(timeout_sec=0.05)
+        warm = time.monotonic() + 2.0
+        while time.monotonic() < warm:
+            ex.spin_once(timeout_sec=0.01)
+        cpu0, step0 = _cpu_s(proc.pid), steps[-1]
+        stop = time.monotonic() + seconds
+        while time.monotonic() < stop:
+            ex.spin_once(timeout_sec=0.01)
+        cpu1, step1 = _cpu_s(proc.pid), steps[-1]
+    finally:
+        proc.send_signal(signal.SIGINT)
+        try:
+            proc.wait(5.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+        ex.shutdown()
+        node.destroy_node()
+        rclpy.try_shutdown(context=ctx)
+    n = max(step1 - step0, 1)
+    return (cpu1 - cpu0) / n * 1e6, n
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--robot", default="paper_r2_frame")
+    ap.add_argument("--calls", type=int, default=5000)
+    ap.add_argument("--seconds", type=float, default=6.0)
+    ap.add_argument("--no-node", action="store_true", help="only the in-process figures")
+    args = ap.parse_args()
+    in_process(args.robot, args.calls)
+    if args.no_node:
+        return
+    print(f"sim_node, CPU time per step over {args.seconds} s (answered by this process):")
+    cost = {}
+    for interface in ("platform_state", "cell", "both"):
+        us, n = node_run(args.robot, interface, args.seconds)
+        cost[interface] = us
+        print(f"  {interface:15s} {us:7.1f} us per step ({n} steps)")
+    print(f"  cell - platform_state: {cost['cell'] - cost['platform_state']:+.1f} us per step")
+
+
+if __name__ == "__main__":
+    main()
