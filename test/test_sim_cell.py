@@ -281,3 +281,34 @@ def test_cell_needs_the_robots_winches(domain: int, tmp_path: Path) -> None:
         assert len(lines) == 1 and str(robot_file) in lines[0], sim.output()
     finally:
         sim.close()
+
+
+def test_both_keeps_todays_plant_and_adds_joint_states(start_sim, probe) -> None:
+    """interface both: WinchSetpoint forces applied at once (no drive lag), as today; the
+    joint states measure that plant (effort = -r f of the applied forces, plus noise)."""
+    from cdpr_msgs.msg import WinchSetpoint
+    from cdpr_ros_common.topics import SETPOINT
+
+    joints = _joints(probe)
+    sim = start_sim(interface="both", max_duration=20.0, fault_reaction="hold_last",
+                    max_command_age=5.0, tension_noise=0.0)  # fmt: skip
+    pub = probe.node.create_publisher(WinchSetpoint, SETPOINT.name, SETPOINT.qos)
+    assert probe.spin_until(lambda: len(joints) > 0 and len(probe.states) > 0, 15.0), sim.output()
+    assert probe.spin_until(lambda: pub.get_subscription_count() > 0, 5.0)
+    forces = [20.0, 30.0, 25.0, 30.0, 20.0]
+    for _ in range(50):
+        stamp = probe.states[-1][1].header.stamp
+        pub.publish(WinchSetpoint(state_stamp=stamp, forces=forces, cable_active=[True] * 5))
+        probe.spin_for(0.005)
+    probe.spin_for(0.3)
+    active = {
+        _stamp_ns(m): m for _, m in probe.states if m.drive_state == PlatformState.DRIVE_ACTIVE
+    }
+    assert active, sim.output()
+    assert all(list(m.applied_forces) == forces for m in active.values())  # no lag
+    js = [j for j in joints if _stamp_ns(j) - MS in active]
+    assert len(js) > 20
+    for j in js:
+        np.testing.assert_allclose(-np.array(j.effort) / R, forces, atol=1e-9)
+        assert list(j.name) == [w.joint for w in ROBOT.winches]
+    assert sim.proc.poll() is None, sim.output()
