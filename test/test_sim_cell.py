@@ -211,11 +211,13 @@ def test_cell_bad_effort_arrays_are_dropped_and_the_watchdog_brakes(start_sim, p
     assert probe.spin_until(
         lambda: probe.states[-1][1].drive_state == PlatformState.DRIVE_FAULT, 5.0
     )
-    probe.spin_for(0.3)
-    faults = {
-        _stamp_ns(m): m for _, m in probe.states if m.drive_state == PlatformState.DRIVE_FAULT
-    }
-    assert len(faults) > 50
+
+    def braked() -> dict[int, PlatformState]:
+        fault = PlatformState.DRIVE_FAULT
+        return {_stamp_ns(m): m for _, m in probe.states if m.drive_state == fault}
+
+    assert probe.spin_until(lambda: len(braked()) > 100, 20.0), len(braked())
+    faults = braked()
     assert all((m.twist.linear.x, m.twist.linear.y) == (0.0, 0.0) for m in faults.values())
     # the drums stand (the platform held by the brake): the delayed joint velocities ~0
     locked = [j for j in joints if _stamp_ns(j) - MS in faults and _stamp_ns(j) - 2 * MS in faults]
