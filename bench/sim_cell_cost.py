@@ -7,12 +7,12 @@ Two figures:
    filling the JointState message), median of many calls; printed with their ratio.
 2. The running node: ``sim_node`` as a child process in each interface, with a controller
    stand-in in this process that answers every state it reads (cell: an effort array per
-   joint state; platform_state: a WinchSetpoint per PlatformState) and reads the other
-   stream too, like the recorder. The child's CPU time (utime + stime from /proc) over a
-   window after the start, divided by the steps it made in that window (PlatformState.step):
-   CPU per step [us], the difference of the two modes being the cell's cost.
+   joint state; platform_state/both: a WinchSetpoint per PlatformState) and reads the other
+   stream too, like the recorder. Each run steps from the start and exits by itself after
+   its motion time; the child's CPU (user + system, wait4) of a long run minus that of a
+   short one, over the steps between, is the CPU per step [us] without the start-up.
 
-Run: .venv/bin/python bench/sim_cell_cost.py [--robot paper_r2_frame] [--seconds 6]
+Run: .venv/bin/python bench/sim_cell_cost.py [--robot paper_r2_frame] [--seconds 5]
 """
 
 from __future__ import annotations
@@ -36,11 +36,12 @@ DT = 0.001
 
 
 def _median_us(fn, calls: int) -> float:
+    """Median thread CPU time of a call [us] (preemption by other processes not counted)."""
     times = np.empty(calls)
     for i in range(calls):
-        t0 = time.perf_counter_ns()
+        t0 = time.thread_time_ns()
         fn()
-        times[i] = time.perf_counter_ns() - t0
+        times[i] = time.thread_time_ns() - t0
     return float(np.median(times)) * 1e-3
 
 
@@ -80,8 +81,10 @@ def _cpu_s(pid: int) -> float:
     return (int(fields[11]) + int(fields[12])) / os.sysconf("SC_CLK_TCK")
 
 
-def node_run(robot_name: str, interface: str, seconds: float) -> tuple[float, int]:
-    """CPU per step [us] of the sim node and the steps measured."""
+def node_cpu(robot_name: str, interface: str, motion_s: float) -> float:
+    """CPU seconds (user + system) of a whole sim_node run of ``motion_s`` of motion
+    (hold_until_first_setpoint false: it steps from the start and exits by itself), with
+    this process answering what it publishes and reading both streams."""
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
     from sensor_msgs.msg import JointState
@@ -92,24 +95,21 @@ def node_run(robot_name: str, interface: str, seconds: float) -> tuple[float, in
 
     robot = load_robot(resolve_robot_file(robot_name))
     domain = free_domain_id()
-    env = ros_env(domain)
     cmd = [*executable("sim_node"), "--ros-args", "-p", f"robot_file:={robot_name}",
            "-p", f"interface:={interface}", "-p", "fault_reaction:=hold_last",
-           "-p", "max_command_age:=5.0", "-p", f"max_duration:={seconds + 30}"]  # fmt: skip
-    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+           "-p", "hold_until_first_setpoint:=false", "-p", "max_command_age:=5.0",
+           "-p", f"max_duration:={motion_s}"]  # fmt: skip
     ctx = rclpy.Context()
     rclpy.init(context=ctx, domain_id=domain)
     node = rclpy.create_node("cell_cost_probe", context=ctx)
     ex = SingleThreadedExecutor(context=ctx)
     ex.add_node(node)
-    steps: list[int] = []
     f = np.full(robot.m, 0.2 * robot.f_max[0])
     efforts = efforts_from_tensions(robot.winches, f).tolist()
     effort_pub = node.create_publisher(Float64MultiArray, EFFORT_COMMANDS.name, 10)
     sp_pub = node.create_publisher(WinchSetpoint, SETPOINT.name, SETPOINT.qos)
 
     def on_state(msg: PlatformState) -> None:
-        steps.append(msg.step)
         if interface != "cell":
             sp_pub.publish(WinchSetpoint(state_stamp=msg.header.stamp, forces=f.tolist(),
                                          cable_active=[True] * robot.m))  # fmt: skip
@@ -120,47 +120,46 @@ def node_run(robot_name: str, interface: str, seconds: float) -> tuple[float, in
 
     node.create_subscription(PlatformState, STATE.name, on_state, STATE.qos)
     node.create_subscription(JointState, JOINT_STATES.name, on_joints, JOINT_STATES.qos)
+    proc = subprocess.Popen(
+        cmd, env=ros_env(domain), stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL
+    )
+    usage = None
     try:
-        end = time.monotonic() + 30.0
-        while not steps and time.monotonic() < end:
-            ex.spin_once(timeout_sec=0.05)
-        warm = time.monotonic() + 2.0
-        while time.monotonic() < warm:
+        end = time.monotonic() + 120.0 + 20 * motion_s
+        while usage is None and time.monotonic() < end:
             ex.spin_once(timeout_sec=0.01)
-        cpu0, step0 = _cpu_s(proc.pid), steps[-1]
-        stop = time.monotonic() + seconds
-        while time.monotonic() < stop:
-            ex.spin_once(timeout_sec=0.01)
-        cpu1, step1 = _cpu_s(proc.pid), steps[-1]
+            pid, _, ru = os.wait4(proc.pid, os.WNOHANG)  # not Popen.poll: keep the rusage
+            usage = ru if pid else None
     finally:
-        proc.send_signal(signal.SIGINT)
-        try:
-            proc.wait(5.0)
-        except subprocess.TimeoutExpired:
-            proc.kill()
+        if usage is None:
+            proc.send_signal(signal.SIGINT)
+            _, _, usage = os.wait4(proc.pid, 0)
+        proc.returncode = 0  # reaped here
         ex.shutdown()
         node.destroy_node()
         rclpy.try_shutdown(context=ctx)
-    n = max(step1 - step0, 1)
-    return (cpu1 - cpu0) / n * 1e6, n
+    return usage.ru_utime + usage.ru_stime
 
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--robot", default="paper_r2_frame")
     ap.add_argument("--calls", type=int, default=5000)
-    ap.add_argument("--seconds", type=float, default=6.0)
+    ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--no-node", action="store_true", help="only the in-process figures")
     args = ap.parse_args()
     in_process(args.robot, args.calls)
     if args.no_node:
         return
-    print(f"sim_node, CPU time per step over {args.seconds} s (answered by this process):")
+    short, long_ = 1.0, 1.0 + args.seconds
+    steps = round(args.seconds / DT)
+    print(f"sim_node CPU per step: (CPU of a {long_:.0f} s run - CPU of a {short:.0f} s run) / "
+          f"{steps} steps, answered by this process:")  # fmt: skip
     cost = {}
     for interface in ("platform_state", "cell", "both"):
-        us, n = node_run(args.robot, interface, args.seconds)
-        cost[interface] = us
-        print(f"  {interface:15s} {us:7.1f} us per step ({n} steps)")
+        us = node_cpu(args.robot, interface, long_) - node_cpu(args.robot, interface, short)
+        cost[interface] = us / steps * 1e6
+        print(f"  {interface:15s} {cost[interface]:7.1f} us per step")
     print(f"  cell - platform_state: {cost['cell'] - cost['platform_state']:+.1f} us per step")
 
 
