@@ -314,3 +314,21 @@ def test_both_keeps_todays_plant_and_adds_joint_states(start_sim, probe) -> None
         np.testing.assert_allclose(-np.array(j.effort) / R, forces, atol=1e-9)
         assert list(j.name) == [w.joint for w in ROBOT.winches]
     assert sim.proc.poll() is None, sim.output()
+
+
+def test_cell_parameters_are_validated_with_reasons(tmp_path: Path) -> None:
+    from cdpr_core.robot import load_robot as _load
+    from cdpr_sim_node.params import check_params
+
+    assert check_params({"interface": "cell"}, ROBOT) is None
+    assert "must be one of" in check_params({"interface": "ros2_control"}, ROBOT)
+    assert "drum_inertia must be > 0.0" in check_params({"drum_inertia": 0.0}, ROBOT)
+    assert "tension_noise must be >= 0.0" in check_params({"tension_noise": -0.1}, ROBOT)
+    assert "finite" in check_params({"sensor_delay": math.nan}, ROBOT)
+    assert "noise_seed must be >= -1" in check_params({"noise_seed": -2}, ROBOT)
+    text = Path(resolve_robot_file("paper_r2_frame")).read_text()
+    bare = tmp_path / "bare.yaml"
+    bare.write_text(text.split("\nwinches:")[0] + "\n")
+    reason = check_params({"interface": "both", "robot_file": str(bare)}, _load(bare))
+    assert reason and str(bare) in reason and "winches" in reason
+    assert check_params({"interface": "platform_state"}, _load(bare)) is None
