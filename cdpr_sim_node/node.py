@@ -817,7 +817,9 @@ def main(args: list[str] | None = None) -> int:
         node = SimNode()
         # With the compiled I/O the executor only serves break requests and parameters:
         # the single-threaded one keeps the GIL away from the stepping thread.
-        executor = SingleThreadedExecutor() if node.io_note == "compiled" else _make_executor()()
+        # In cell mode the effort arrays (1 kHz) come through this executor: the events one.
+        quiet = node.io_note.startswith("compiled") and node.rt_params.interface != "cell"
+        executor = SingleThreadedExecutor() if quiet else _make_executor()()
         executor.add_node(node)
         node.start()
         while rclpy.ok() and not node.finished.is_set():
