@@ -219,9 +219,13 @@ def test_cell_bad_effort_arrays_are_dropped_and_the_watchdog_brakes(start_sim, p
     assert probe.spin_until(lambda: len(braked()) > 100, 20.0), len(braked())
     faults = braked()
     assert all((m.twist.linear.x, m.twist.linear.y) == (0.0, 0.0) for m in faults.values())
+
     # the drums stand (the platform held by the brake): the delayed joint velocities ~0
-    locked = [j for j in joints if _stamp_ns(j) - MS in faults and _stamp_ns(j) - 2 * MS in faults]
-    assert len(locked) > 50
+    def locked_joints() -> list[JointState]:  # delayed by one step: two braked states
+        return [j for j in joints if {_stamp_ns(j) - MS, _stamp_ns(j) - 2 * MS} <= set(faults)]
+
+    assert probe.spin_until(lambda: len(locked_joints()) > 50, 20.0), len(locked_joints())
+    locked = locked_joints()
     assert all(max(abs(v) for v in j.velocity) < 5 * 0.01 for j in locked)
     probe.spin_for(1.2)
     sim.close()
