@@ -12,6 +12,13 @@ Two figures:
    its motion time; the child's CPU (user + system, wait4) of a long run minus that of a
    short one, over the steps between, is the CPU per step [us] without the start-up.
 
+Measured 2026-12-21 on the shared 2-core machine (other helpers' loads, so ranges of two
+runs at load ~2-3): in process, the plant step 29-44 us, the cell adds 35-56 us (drive
+7-11, drums and sensors 26-41, JointState fill 3-4). The node: platform_state 306-414,
+cell 508-744, both 458-597 us of CPU per step (all its threads); cell - platform_state
++200-330 us per step, most of it the rclpy JointState publish and the rclpy effort
+callback, not the models.
+
 Run: .venv/bin/python bench/sim_cell_cost.py [--robot paper_r2_frame] [--seconds 5]
 """
 
