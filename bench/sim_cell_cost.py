@@ -33,7 +33,7 @@ import time
 
 import numpy as np
 
-from cdpr_core.cell import CellParams, WinchCell, efforts_from_tensions
+from cdpr_core.cell_plant import CellParams, WinchCell, efforts_from_tensions
 from cdpr_core.dynamics import euler_cromer_step, initial_state
 from cdpr_core.robot import load_robot, resolve_robot_file
 from cdpr_sim_node.params import default_pose

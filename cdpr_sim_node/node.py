@@ -49,7 +49,7 @@ from rclpy.signals import SignalHandlerOptions
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, UInt16
 
-from cdpr_core.cell import JointSample, WinchCell, tensions_from_efforts
+from cdpr_core.cell_plant import JointSample, WinchCell, tensions_from_efforts
 from cdpr_core.dynamics import (
     SimState,
     braked_step,

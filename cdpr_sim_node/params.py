@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 from numpy.typing import NDArray
 
-from cdpr_core.cell import CellParams, delay_steps
+from cdpr_core.cell_plant import CellParams, delay_steps
 from cdpr_core.dynamics import initial_state
 from cdpr_core.errors import CdprError
 from cdpr_core.robot import RobotModel, load_robot, resolve_robot_file

@@ -1,4 +1,4 @@
-"""cdpr_core.cell: drive lag and rate limit, drum runaway, sensor noise, quantisation and
+"""cdpr_core.cell_plant: drive lag and rate limit, drum runaway, sensor noise, quantisation and
 delay, each against an analytic reference."""
 
 from __future__ import annotations
@@ -9,7 +9,7 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from cdpr_core.cell import (
+from cdpr_core.cell_plant import (
     CellParams,
     WinchCell,
     delay_steps,
