@@ -20,6 +20,7 @@ length rates by least squares through the same J (:func:`pose_rate`).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
@@ -289,6 +290,7 @@ def forward_kinematics_cold(
     lengths: ArrayLike,
     intact: ArrayLike | None = None,
     seeds: ArrayLike | None = None,
+    solve: Callable[[FloatArray, FloatArray, BoolArray], FkResult] | None = None,
     **options: float,
 ) -> FkResult:
     """Forward kinematics without a last pose: LM from each seed (default :func:`seed_grid`),
@@ -298,14 +300,20 @@ def forward_kinematics_cold(
     Planar and spatial rigid bodies can have several exact solutions (assembly modes): the
     cold start returns one of them; only a warm start knows which one the robot is in.
 
-    ``options`` are passed to :func:`forward_kinematics`. Stops at the first converged seed
-    whose RMS residual is below 1e-9 m (an exact fit).
+    ``options`` are passed to :func:`forward_kinematics`; ``solve(lengths, x0, intact)``
+    replaces that call (a compiled twin, :meth:`compiled.CompiledFk.solve`, with its own
+    options). Stops at the first converged seed whose RMS residual is below 1e-9 m (an
+    exact fit).
     """
     seeds = seed_grid(robot) if seeds is None else np.atleast_2d(np.asarray(seeds, float))
     mask = np.ones(robot.m, bool) if intact is None else np.asarray(intact, dtype=bool)
     best: FkResult | None = None
+    rho = np.asarray(lengths, dtype=float)
     for x0 in seeds:
-        res = forward_kinematics(robot, lengths, x0, mask, **options)  # type: ignore[arg-type]
+        if solve is not None:
+            res = solve(rho, x0, mask)
+        else:
+            res = forward_kinematics(robot, rho, x0, mask, **options)  # type: ignore[arg-type]
         key = (not res.converged, _rms(res.residual[mask]))
         if best is None or key < (not best.converged, _rms(best.residual[mask])):
             best = res

@@ -80,6 +80,7 @@ class LoopStats:
         # counted (still used) for a stamp of 0 or one more than 1 s ahead of the wall clock.
         self.wrong_frame = 0
         self.zero_stamps = 0
+        self.bad_joint_states = 0  # joint states dropped as malformed (state_source joint_states)
         self.future_stamps = 0
         self.window_hygiene = (0, 0, 0)  # the three above at the last report
         # The output guard (controller.guard_forces): cycles it replaced by the safe hold,

@@ -24,13 +24,16 @@ from rclpy._rclpy_pybind11 import RCLError
 from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.signals import SignalHandlerOptions
+from sensor_msgs.msg import JointState
 from std_msgs.msg import Float64MultiArray, MultiArrayDimension
 
+from cdpr_core.break_detector import BreakDetector
+from cdpr_core.cell import JointMap, PoseEstimator, SetpointWindow, detector_residuals
 from cdpr_core.controller import controller_step, guard_forces, safe_hold
 from cdpr_core.distribution import ForceDistributor, Producer
 from cdpr_core.errors import CdprError
 from cdpr_core.robot import RobotModel, load_robot, resolve_robot_file
-from cdpr_msgs.msg import CableBreak, PlatformState, WinchSetpoint
+from cdpr_msgs.msg import CableBreak, PlatformState, PoseEstimate, WinchSetpoint
 from cdpr_ros_common import rt_io, topics
 from cdpr_ros_common.conditions import Condition
 from cdpr_ros_common.config_errors import (
@@ -146,6 +149,8 @@ class ForceNode(Node):
         self._last_producer = Producer.SAFE_HOLD
         self._warned: dict[str, float] = {}  # warning kind -> when it was last logged
         self._expected_frame: str = values["expected_frame_id"]
+        self._joint_mode = values["state_source"] == "joint_states"
+        self._kind = "joint state" if self._joint_mode else "platform state"
         self._newest_ns = -(2**63)  # rclpy path: stamp of the newest state kept
         self._reanchored = False  # in this stale episode, stamps may go back again
         log = self.get_logger()
@@ -155,6 +160,10 @@ class ForceNode(Node):
         self._guard_cond = Condition("output guard tripped: safe hold", log, level="error")
         self._error_cond = Condition("control degraded", log, level="error")
         self._outside_cond = Condition("wrench not met", log)
+        self._fk_cond = Condition("pose from forward kinematics not usable, holding f_min",
+                                  log, level="error")  # fmt: skip
+        if self._joint_mode:
+            self._init_cell(values)
 
         self.add_on_set_parameters_callback(self._on_set)
         self.add_post_set_parameters_callback(self._post_set)
@@ -170,22 +179,34 @@ class ForceNode(Node):
         )
         self._io: RtIo | None = None
         self._raw_state_sub = None
+        if self._joint_mode:
+            # Taken by the loop itself (rclpy take_message), in no executor; with the
+            # compiled I/O also watched by it (state_trigger).
+            self._joint_sub = rt_io.executor_free_subscription(
+                self, JointState, topics.JOINT_STATES.name, topics.REALTIME_QOS
+            )
         self._io_note = self._make_rt_io(values["rt_io"])
-        if self._io is None:
+        if self._io is None and not self._joint_mode:
             self._state_sub = self.create_subscription(
                 PlatformState, topics.STATE.name, self._on_state, topics.REALTIME_QOS
             )
-        self._take_in_tick = self._io is not None or values["loop_mode"] == "inline"
-        # Transient local: a late start still learns past breaks from the sim; volatile too:
-        # a cell's break detector publishing with default QoS (volatile) matches only that.
-        for qos in (topics.CABLE_BREAK.qos, topics.EVENT_QOS):
-            self.create_subscription(CableBreak, topics.CABLE_BREAK.name, self._on_break, qos)
+        self._take_in_tick = (
+            self._io is not None or values["loop_mode"] == "inline" or self._joint_mode
+        )
+        if values["break_source"] in ("event", "both"):
+            # Transient local: a late start still learns past breaks from the sim; volatile
+            # too: a cell's break detector publishing with default QoS (volatile) matches
+            # only that.
+            for qos in (topics.CABLE_BREAK.qos, topics.EVENT_QOS):
+                self.create_subscription(CableBreak, topics.CABLE_BREAK.name, self._on_break, qos)
         if values["loop_mode"] != "thread":
             # thread mode: the loop thread publishes them between two cycles (_run_loop)
             self.create_timer(_DIAG_PERIOD, self._publish_diagnostics)
 
         self._msg = WinchSetpoint()
         self._effort = Float64MultiArray()
+        robot_joints = JointMap(self.robot).arrays  # no winches: the forces themselves
+        self._effort_gain = robot_joints.effort_gain if self.robot.winches else None
         self._effort.layout.dim = [
             MultiArrayDimension(label="cables", size=self.robot.m, stride=self.robot.m)
         ]
@@ -223,14 +244,20 @@ class ForceNode(Node):
             raise CdprError(str(err)) from err
         if not use:
             return note
-        self._raw_state_sub = rt_io.executor_free_subscription(
-            self, PlatformState, topics.STATE.name, topics.REALTIME_QOS
-        )
+        if self._joint_mode:  # only watched and drained: the loop takes the joint states
+            watched = self._joint_sub
+        else:
+            watched = self._raw_state_sub = rt_io.executor_free_subscription(
+                self, PlatformState, topics.STATE.name, topics.REALTIME_QOS
+            )
         threaded = bool(self.get_parameter("publisher_thread").value)
         prio = int(self.get_parameter("fifo_priority").value)
+        gain = None
+        if self.robot.winches:
+            gain = JointMap(self.robot).arrays.effort_gain
         self._io = RtIo(
-            self.robot, self._raw_state_sub, self.pub_setpoint, self.pub_effort,
-            threaded=threaded, fifo_priority=max(prio - 1, 0),
+            self.robot, watched, self.pub_setpoint, self.pub_effort,
+            threaded=threaded, fifo_priority=max(prio - 1, 0), effort_gain=gain,
         )  # fmt: skip
         self._set_freshness(self.rt_params.stale_timeout)
         self._io.expect_frame(self._expected_frame)
@@ -272,6 +299,14 @@ class ForceNode(Node):
             if self._raw_state_sub is not None and self._io is None:
                 self._raw_state_sub.destroy_when_not_in_use()
                 self._raw_state_sub = None
+            sub = getattr(self, "_joint_sub", None)
+            if (
+                sub is not None
+                and self._io is None
+                and not (self._thread is not None and self._thread.is_alive())
+            ):
+                sub.destroy_when_not_in_use()
+                self._joint_sub = None
 
     def request_stop(self) -> None:
         """Stop from another thread (SIGINT/SIGTERM): the loop thread ends and its queued
@@ -322,6 +357,17 @@ class ForceNode(Node):
         except CdprError as err:
             self._warn(f"dropped platform state: {err}")
             return
+        fresh = self._admit(stamp_ns, ahead, info)
+        if fresh is not None:
+            stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+            self.latest_state = (x, xd, stamp, fresh[0], tuple(msg.cable_intact), fresh[1])
+
+    def _admit(self, stamp_ns: int, ahead: bool, info: dict | None) -> tuple[float, int] | None:
+        """Freshness by content, for platform and joint states alike: (arrival on this
+        process's monotonic clock, DDS source timestamp) of a state to keep, or None for one
+        older than the newest kept (counted, and as stale beyond stale_timeout) or one that
+        left its publisher more than stale_timeout ago (source_time_check)."""
+        st = self._stats
         rx, source = time.monotonic(), 0
         timeout = self.rt_params.stale_timeout
         if stamp_ns < self._newest_ns:  # a backlog must not displace a newer state
@@ -331,7 +377,7 @@ class ForceNode(Node):
             st.stale_states += stale
             st.window_stale += stale
             self._warn_older(1)
-            return
+            return None
         if info is not None:
             source = info["source_timestamp"]
             now_ns = time.time_ns()
@@ -340,14 +386,138 @@ class ForceNode(Node):
                 if age > timeout and self._values["source_time_check"]:
                     st.stale_states += 1
                     st.window_stale += 1
-                    return
+                    return None
                 st.max_state_age = max(st.max_state_age, age)
             if info["received_timestamp"] > 0:  # wall clock -> this process's monotonic clock
                 rx -= max(0.0, (now_ns - info["received_timestamp"]) * 1e-9)
         if not ahead:  # used, but no reference: it must not make real states look older
             self._newest_ns = stamp_ns
+        return rx, source
+
+    def _init_cell(self, values: dict) -> None:
+        """state_source joint_states: the joint map, the pose estimator, the detector."""
+        robot = self.robot
+        self._joints = JointMap(robot)
+        self._estimator = PoseEstimator(robot, values["fk_max_residual"], values["fk_max_cond"])
+        self._fk_intact = np.ones(robot.m, dtype=bool)
+        self._setpoints = SetpointWindow(robot.m, values["break_setpoint_window"])
+        self._detector: BreakDetector | None = None
+        if values["break_source"] in ("detector", "both"):
+            self._detector = BreakDetector(
+                robot.m,
+                tension_low=values["break_tension_low"],
+                setpoint_high=values["break_setpoint_high"],
+                residual_max=values["break_residual_max"],
+                runaway_rate=values["break_runaway_rate"],
+                debounce=values["break_debounce"],
+            )
+            self.pub_break = self.create_publisher(
+                CableBreak, topics.CABLE_BREAK.name, topics.CABLE_BREAK.qos
+            )
+        self._attribute_above = 0.5 * values["break_residual_max"]
+        self.pub_pose = self.create_publisher(
+            PoseEstimate, topics.POSE_ESTIMATE.name, topics.POSE_ESTIMATE.qos
+        )
+        self._pose_msg = PoseEstimate()
+        self._pose_msg.header.frame_id = robot.base_frame
+        self._fk_failures = 0  # joint states whose pose was not used, in total
+        self._window_fk_failures = 0
+        self._fk_reason = ""
+        self._detections: list[str] = []  # evidence of the breaks detected (diagnostics)
+
+    def _on_joint_state(self, msg: JointState, info: dict | None = None) -> None:
+        """One joint state taken by the loop: check and decode it, judge its freshness as a
+        platform state's, estimate the pose, feed the detector, publish the PoseEstimate
+        and keep it as the latest state (x None: the pose is not usable, the tick holds).
+
+        # called from the 2 kHz tick
+        """
+        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
+        try:
+            rho, rate, tension = self._joints.decode(
+                tuple(msg.name), msg.position, msg.velocity, msg.effort
+            )
+        except CdprError as err:
+            self._stats.bad_joint_states += 1
+            self._warn(
+                f"dropped joint state: {err} ({self._stats.bad_joint_states} so far)",
+                f"joint state: {str(err)[:40]}",
+            )
+            return
+        ahead = stamp_ns - time.time_ns() > _FUTURE_S * 1e9
+        self._note_stamps(int(stamp_ns == 0), int(ahead))
+        fresh = self._admit(stamp_ns, ahead, info)
+        if fresh is None:
+            return
+        est = self._estimator.update(rho, rate, self._fk_intact)
         stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
-        self.latest_state = (x, xd, stamp, rx, tuple(msg.cable_intact), source)
+        if not est.ok:
+            self._fk_failures += 1
+            self._window_fk_failures += 1
+            self._fk_reason = est.status
+        self._fk_cond.update(not est.ok, est.status)
+        if self._detector is not None:
+            self._detect(est, tension, rate, stamp)
+        self._publish_pose(est, tension, stamp)
+        self.latest_state = (est.x, est.x_dot, stamp, fresh[0], (), fresh[1])
+
+    def _detect(self, est, tension, rate, stamp: tuple[int, int]) -> None:
+        """Feed the break detector one joint state; a detection is published as a
+        CableBreak (reason "detected", the joint state's stamp), logged with its evidence
+        and removes the cable as a break event does.
+
+        # called from the 2 kHz tick
+        """
+        residuals = detector_residuals(self.robot, est.fk, est.used, self._attribute_above)
+        setpoints = self._setpoints.minimum(time.monotonic())
+        found = self._detector.update(tension, setpoints, residuals, rate, self._fk_intact)
+        for ev in found:
+            what = (
+                f"cable {ev.cable} break detected ({'+'.join(ev.kinds)} in {ev.samples} "
+                f"joint states): tension {ev.tension:.2f} N against a setpoint of "
+                f"{ev.setpoint:.2f} N, length residual {ev.residual * 1e3:.2f} mm, length "
+                f"rate {ev.length_rate:.3f} m/s"
+            )
+            self.get_logger().warn(what)
+            self._detections.append(what)
+            msg = CableBreak()
+            msg.header.frame_id = self.robot.base_frame
+            msg.header.stamp.sec, msg.header.stamp.nanosec = stamp
+            msg.cable_index = ev.cable
+            msg.reason = "detected"
+            self.pub_break.publish(msg)
+            if ev.cable not in self._broken and all(i != ev.cable for i, _ in self._pending_breaks):
+                self._pending_breaks.append((ev.cable, "detector: " + "+".join(ev.kinds)))
+            self._remove_from_fk(ev.cable)
+
+    def _remove_from_fk(self, cable: int) -> None:
+        """A broken cable leaves the forward kinematics; the next pose is a cold start.
+
+        # called from the 2 kHz tick
+        """
+        if self._joint_mode and self._fk_intact[cable]:
+            self._fk_intact[cable] = False
+            self._estimator.reset()
+
+    def _publish_pose(self, est, tension, stamp: tuple[int, int]) -> None:
+        # called from the 2 kHz tick
+        msg, fk = self._pose_msg, est.fk
+        msg.header.stamp.sec, msg.header.stamp.nanosec = stamp
+        finite = np.isfinite(fk.x).all()
+        msg.pose = array.array("d", (fk.x if finite else np.zeros_like(fk.x)).tobytes())
+        xd = est.x_dot if est.x_dot is not None else np.zeros_like(fk.x)
+        msg.velocity = array.array("d", xd.tobytes())
+        used = fk.residual[est.used]
+        rms = float(np.sqrt(np.mean(used**2))) if used.size else 0.0
+        msg.residual_norm = rms if math.isfinite(rms) else -1.0
+        msg.condition = float(fk.cond) if math.isfinite(fk.cond) else -1.0
+        msg.converged = bool(est.ok)
+        msg.iterations = min(int(fk.iterations), 65535)
+        msg.cold_start = bool(est.cold)
+        msg.cable_used = est.used.tolist()
+        msg.tension = array.array("d", tension.tobytes())
+        msg.status = est.status
+        self.pub_pose.publish(msg)
 
     def _on_break(self, msg: CableBreak) -> None:
         if msg.cable_index >= self.robot.m:
@@ -383,13 +553,13 @@ class ForceNode(Node):
         if zero:
             st.zero_stamps += zero
             self._warn(
-                f"platform state stamped 0 (unset header.stamp); {st.zero_stamps} so far",
+                f"{self._kind} stamped 0 (unset header.stamp); {st.zero_stamps} so far",
                 "zero stamp",
             )
         if future:
             st.future_stamps += future
             self._warn(
-                f"platform state stamped more than {_FUTURE_S:.0f} s ahead of this host's "
+                f"{self._kind} stamped more than {_FUTURE_S:.0f} s ahead of this host's "
                 f"clock; {st.future_stamps} so far",
                 "future stamp",
             )
@@ -399,7 +569,7 @@ class ForceNode(Node):
         # called from the 2 kHz tick"""
         if older:
             self._warn(
-                f"platform state stamps went back: {self._stats.older_states} states older "
+                f"{self._kind} stamps went back: {self._stats.older_states} states older "
                 "than the newest one seen dropped so far",
                 "older stamp",
             )
@@ -528,6 +698,9 @@ class ForceNode(Node):
         cache = self._cache
         if stale:
             res, w = safe_hold(dist, np.zeros(self.robot.n), "stale state"), np.zeros(self.robot.n)
+        elif state[0] is None:  # joint_states: forward kinematics gave no usable pose
+            w = np.zeros(self.robot.n)
+            res = safe_hold(dist, w, f"forward kinematics: {self._fk_reason}")
         elif cache is not None and cache[0] is state and cache[1] is snap:
             res, w = cache[2], cache[3]  # same state, same snapshot: the same forces
         else:
@@ -545,6 +718,8 @@ class ForceNode(Node):
             st.window_unmet += 1
             st.unmet = (res, w, dist)
         compute = time.monotonic() - t0
+        if self._joint_mode:  # what the drives were given, for the break detector
+            self._setpoints.push(t0, res.forces)
         # A hold on a stale state answers no state: stamped 0, so no consumer (the sim's
         # content check, a drive) can take it for an answer to the last state it sent.
         self._publish(res, w, compute, _NO_STATE if stale else state, snap)
@@ -580,7 +755,7 @@ class ForceNode(Node):
 
         # called from the 2 kHz tick
         """
-        if self._io is not None:
+        if self._io is not None and not self._joint_mode:
             try:
                 state = self._io.take_states()
             finally:
@@ -600,6 +775,14 @@ class ForceNode(Node):
                 self.latest_state = state
                 if state[5] > 0:
                     st.max_state_age = max(st.max_state_age, (time.time_ns() - state[5]) * 1e-9)
+            return
+        if self._joint_mode:
+            if self._io is not None:
+                self._io.drain()  # taken now: no wake-up for these
+            handle = self._joint_sub
+            with handle:
+                while (taken := handle.take_message(JointState, False)) is not None:
+                    self._on_joint_state(*taken)
             return
         handle = self._state_sub.handle
         with handle:
@@ -626,6 +809,7 @@ class ForceNode(Node):
             if i not in self._broken:  # once per cable, naming what removed it
                 self._broken.add(i)
                 self.get_logger().warn(f"cable {i} removed from the distribution ({source})")
+                self._remove_from_fk(i)
         dist = snap.distributor
         for i in self._broken:
             if dist.active[i]:
@@ -660,6 +844,8 @@ class ForceNode(Node):
         msg.cycle = self._stats.cycles
         msg.param_generation = snap.generation
         self.pub_setpoint.publish(msg)
+        if self._effort_gain is not None:  # joint units: effort_from_tension per cable
+            fa = array.array("d", (res.forces * self._effort_gain).tobytes())
         self._effort.data = fa
         self.pub_effort.publish(self._effort)
 
@@ -676,6 +862,23 @@ class ForceNode(Node):
         st.window_cycles += 1
         st.compute_sum += compute
         self._last_producer = producer
+
+    def _cell_diagnostics(self, found: list[tuple[int, str]], span: float) -> None:
+        """joint_states: unusable poses (ERROR), dropped joint states and detected breaks
+        (WARN) of the period."""
+        st = self._stats
+        if self._window_fk_failures:
+            found.append((ERROR, (
+                f"forward kinematics: pose not used for {self._window_fk_failures} joint "
+                f"states in {span:.1f} s (held f_min), last: {self._fk_reason}"
+            )))  # fmt: skip
+            self._window_fk_failures = 0
+        bad = st.bad_joint_states - getattr(self, "_window_bad_base", 0)
+        self._window_bad_base = st.bad_joint_states
+        if bad:
+            found.append((WARN, f"{bad} malformed joint states dropped in {span:.1f} s"))
+        if self._detections:
+            found.append((WARN, "; ".join(self._detections[-3:])))
 
     def _publish_diagnostics(self) -> None:
         st = self._stats
@@ -731,6 +934,8 @@ class ForceNode(Node):
                 f"states in {span:.1f} s: {new[0]} in another frame (dropped), "
                 f"{new[1]} stamped 0, {new[2]} stamped > {_FUTURE_S:.0f} s ahead"
             )))  # fmt: skip
+        if self._joint_mode:
+            self._cell_diagnostics(found, span)
         if rate < 0.95 * target:
             found.append((WARN, f"rate {rate:.0f} Hz < target"))
         if found:
@@ -766,6 +971,14 @@ class ForceNode(Node):
             KeyValue(key="guard_cause", value=st.guard_cause),
             KeyValue(key="unmet_cycles", value=str(st.window_unmet)),
         ]
+        if self._joint_mode:
+            status.values += [
+                KeyValue(key="state_source", value="joint_states"),
+                KeyValue(key="fk", value=self._estimator.note),
+                KeyValue(key="fk_failures", value=str(self._fk_failures)),
+                KeyValue(key="bad_joint_states", value=str(st.bad_joint_states)),
+                KeyValue(key="detected_breaks", value=str(len(self._detections))),
+            ]
         if st.c_wait:
             status.values += [
                 KeyValue(key="max_wake_late_s", value=f"{st.max_wake_late:.6f}"),

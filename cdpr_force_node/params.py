@@ -25,11 +25,13 @@ from cdpr_ros_common.ros_params import check_value
 
 __all__ = [
     "BACKENDS",
+    "BREAK_SOURCES",
     "FEASIBLE_METHODS",
     "FORCE_PARAMS",
     "LOOP_MODES",
     "METHODS",
     "RT_IO",
+    "STATE_SOURCES",
     "ForceParams",
     "check_values",
 ]
@@ -39,6 +41,8 @@ BACKENDS = tuple(b.value for b in Backend)
 FEASIBLE_METHODS = tuple(m.value for m in FeasibleMethod)
 LOOP_MODES = ("inline", "thread", "timer")
 RT_IO = ("auto", "compiled", "rclpy")
+STATE_SOURCES = ("platform_state", "joint_states")
+BREAK_SOURCES = ("event", "detector", "both")
 
 
 @dataclass(frozen=True)
@@ -232,10 +236,70 @@ def _spec():  # built lazily so the maths package does not import rclpy at impor
           "publisher (DDS source timestamp) more than stale_timeout before it is taken, by "
           "this host's wall clock: a backlog cannot look fresh; false where the publisher's "
           "clock is not synchronised with this host's", read_only=True),
+        S("state_source", "string", "platform_state", "what the loop controls from: "
+          "'platform_state' (the sim's cdpr_msgs/PlatformState on /cdpr/platform_state), "
+          "'joint_states' (a ros2_control cell's sensor_msgs/JointState on /joint_states: "
+          "the pose by forward kinematics of the cable lengths, one PoseEstimate published "
+          "per joint state used; needs a winches section in the robot file)",
+          unit="-", choices=STATE_SOURCES, read_only=True),
+        S("break_source", "string", "event", "who reports cable breaks: 'event' (the "
+          "CableBreak messages on /cdpr/cable_break, a drive-fault report), 'detector' (the "
+          "node's own detector on the joint states, which then publishes CableBreak with "
+          "reason 'detected'; no /cdpr/cable_break subscription), 'both'; detector and both "
+          "need state_source joint_states", unit="-", choices=BREAK_SOURCES, read_only=True),
+        S("break_tension_low", "double", 2.5, "detector: a measured tension below this is "
+          "slack ...", unit="N", low=0.0, high=1.0e6, read_only=True),
+        S("break_setpoint_high", "double", 10.0, "... while the smallest setpoint of the "
+          "last break_setpoint_window exceeded this (must exceed break_tension_low)",
+          unit="N", low=0.0, high=1.0e6, low_open=True, read_only=True),
+        S("break_setpoint_window", "double", 0.006, "detector: a tension is compared with "
+          "the smallest setpoint published in this window (the drives follow a setpoint "
+          "only after their sensor delay plus a few lag time constants: 1 ms + 2.5 x 2 ms "
+          "in the sim; a rising setpoint is not a slack cable)", unit="s", low=0.0,
+          high=1.0, low_open=True, read_only=True),
+        S("break_residual_max", "double", 0.005, "detector: a cable whose leave-one-out "
+          "forward-kinematics length residual exceeds this disagrees with the pose the "
+          "others give (at most fk_max_residual)", unit="m", low=0.0, high=10.0,
+          low_open=True, read_only=True),
+        S("break_runaway_rate", "double", 2.0, "detector: a cable length rate above this "
+          "(magnitude) is a drum running away", unit="m/s", low=0.0, high=1.0e4,
+          low_open=True, read_only=True),
+        S("break_debounce", "int", 3, "detector: consecutive joint states with evidence "
+          "needed to detect a break (3 at 1 kHz: detected 3-4 ms after the break)",
+          unit="-", low=1, high=1000, read_only=True),
+        S("fk_max_residual", "double", 0.01, "joint_states: a forward-kinematics fit with "
+          "a larger RMS length residual over the cables used is not used (hold f_min, "
+          "ERROR)", unit="m", low=0.0, high=10.0, low_open=True, read_only=True),
+        S("fk_max_cond", "double", 1.0e6, "joint_states: a pose whose length Jacobian has "
+          "a larger condition number is singular, not used (hold f_min, ERROR)", unit="-",
+          low=1.0, high=1.0e16, read_only=True),
     )  # fmt: skip
 
 
 FORCE_PARAMS = _spec
+
+
+def _check_cell(values: dict[str, Any], robot: RobotModel) -> str | None:
+    """Why the state/break source settings do not fit together or the robot, or None."""
+    source = values.get("state_source", "platform_state")
+    breaks = values.get("break_source", "event")
+    if breaks in ("detector", "both") and source != "joint_states":
+        return (
+            f"break_source '{breaks}' needs state_source 'joint_states' (the detector reads "
+            f"the joint states), got state_source '{source}'"
+        )
+    if source == "joint_states" and robot.winches is None:
+        return f"state_source 'joint_states' needs a winches section in robot {robot.name}"
+    low, high = values.get("break_tension_low", 2.5), values.get("break_setpoint_high", 10.0)
+    if not low < high:
+        return f"break_tension_low ({low} N) must be < break_setpoint_high ({high} N)"
+    res, fk = values.get("break_residual_max", 0.005), values.get("fk_max_residual", 0.01)
+    if res > fk:
+        return (
+            f"break_residual_max ({res} m) must be <= fk_max_residual ({fk} m): a fit "
+            "rejected as inconsistent must show as length evidence"
+        )
+    return None
 
 
 def check_values(values: dict[str, Any], robot: RobotModel, specs: dict) -> str | None:
@@ -250,6 +314,8 @@ def check_values(values: dict[str, Any], robot: RobotModel, specs: dict) -> str 
             f"goal_pose needs {robot.pose_size} entries for robot {robot.name} "
             f"(dof {robot.dof}), got {len(values['goal_pose'])}"
         )
+    if reason := _check_cell(values, robot):
+        return reason
     try:
         make_distributor(robot, ForceParams.from_values(values), set())
     except (CdprError, ValueError) as err:

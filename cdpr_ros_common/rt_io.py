@@ -104,6 +104,7 @@ class _Setpoint(ctypes.Structure):
         ("generation", _u32),
         ("method", ctypes.c_uint8),
         ("wrench_met", ctypes.c_uint8),
+        ("effort", _vp),
     ]
 
 
@@ -171,6 +172,8 @@ def load() -> tuple[ctypes.CDLL | None, str]:
     lib.cdpr_io_unwatch.restype = None
     lib.cdpr_io_wait_arrival.argtypes = [_vp, _i64, _i64]
     lib.cdpr_io_wait_arrival.restype = _i32
+    lib.cdpr_io_drain_arrivals.argtypes = [_vp]
+    lib.cdpr_io_drain_arrivals.restype = None
     lib.cdpr_io_woke_ns.argtypes = [_vp]
     lib.cdpr_io_woke_ns.restype = _i64
     lib.cdpr_io_set_frame_id.argtypes = [_vp, ctypes.c_char_p]
@@ -195,6 +198,7 @@ def load() -> tuple[ctypes.CDLL | None, str]:
         getattr(fast, name).argtypes = getattr(lib, name).argtypes
         getattr(fast, name).restype = getattr(lib, name).restype
     fast.cdpr_io_woke_ns.argtypes, fast.cdpr_io_woke_ns.restype = [_vp], _i64
+    fast.cdpr_io_drain_arrivals.argtypes, fast.cdpr_io_drain_arrivals.restype = [_vp], None
     _lib, _fast = lib, fast
     return _lib, ""
 
@@ -289,6 +293,13 @@ class _Io:
         """
         return bool(self._lib.cdpr_io_wait_arrival(self._io, int(deadline * 1e9), int(spin * 1e9)))
 
+    def drain(self) -> None:
+        """Forget the arrivals counted so far (the caller takes the messages itself).
+
+        # called from the 2 kHz tick
+        """
+        self._fast.cdpr_io_drain_arrivals(self._io)
+
     def woke(self) -> float:
         """When the last :meth:`wait` returned in C, before its caller got the GIL back
         (time.monotonic, s): the caller's time after the return minus this is its GIL wait.
@@ -315,6 +326,12 @@ class RtIo(_Io):
     threaded : publish through a publisher thread (realtime_tools' RealtimePublisher
         pattern: the loop only copies the setpoint into a ring of 1024 and posts).
     fifo_priority : SCHED_FIFO priority of that thread (0: normal scheduling).
+    effort_gain : (m,) joint effort per newton of each cable (the linear map of
+        ``cdpr_core.robot.effort_from_tension``): the effort array carries
+        effort_gain * forces; None: the forces [N] themselves.
+
+    With state_source joint_states ``state_sub`` is the JointState subscription: it is
+    only watched (:meth:`wait_state`) and drained (:meth:`drain`), never taken here.
     """
 
     def __init__(
@@ -325,6 +342,7 @@ class RtIo(_Io):
         effort_pub: Any,
         threaded: bool = False,
         fifo_priority: int = 0,
+        effort_gain: NDArray[np.float64] | None = None,
     ) -> None:
         super().__init__(robot, state_sub, threaded, fifo_priority)
         self._pubs = setpoint_pub.handle.pointer, effort_pub.handle.pointer
@@ -341,6 +359,11 @@ class RtIo(_Io):
         self._sp = _Setpoint(*(a.ctypes.data for a in (self.forces, self.active)))
         self._sp.desired, self._sp.achieved = self.desired.ctypes.data, self.achieved.ctypes.data
         self._sp.method_name = b""
+        self._effort_gain = None
+        if effort_gain is not None:
+            self._effort_gain = np.array(effort_gain, dtype=float).reshape(robot.m)
+            self.effort = np.zeros(robot.m)
+            self._sp.effort = self.effort.ctypes.data
         self._sp_ref = ctypes.byref(self._sp)
         self._names: dict[str, bytes] = {}
         self._expected = ""
@@ -445,6 +468,8 @@ class RtIo(_Io):
         """
         sp = self._sp
         self.forces[:] = res.forces
+        if self._effort_gain is not None:
+            np.multiply(self.forces, self._effort_gain, out=self.effort)
         self.active[:] = active
         self.desired[:] = w
         np.subtract(w, res.residual, out=self.achieved)

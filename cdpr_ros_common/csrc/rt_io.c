@@ -116,6 +116,7 @@ typedef struct {
   uint32_t generation;
   uint8_t method;
   uint8_t wrench_met;
+  const double *effort; /* m joint efforts of the effort array (NULL: the forces [N]) */
 } cdpr_setpoint_t;
 
 /* The newest valid setpoint taken by the simulator (cdpr_sim_node: its _on_setpoint). */
@@ -149,6 +150,7 @@ typedef struct {
 /* A setpoint copied out of the loop's buffers, waiting for the publisher thread. */
 typedef struct {
   double forces[CDPR_IO_MAX_CABLES];
+  double effort[CDPR_IO_MAX_CABLES];
   uint8_t active[CDPR_IO_MAX_CABLES];
   double desired[CDPR_IO_MAX_POSE], achieved[CDPR_IO_MAX_POSE];
   char method_name[CDPR_IO_NAME];
@@ -437,7 +439,7 @@ static int32_t publish_now(cdpr_io_t *io, const rcl_publisher_t *setpoint_pub,
   s->state_stamp.nanosec = in->state_nanosec;
   s->state_source_time = in->state_source_ns;
   memcpy(s->forces.data, in->forces, (size_t)m * sizeof(double));
-  memcpy(io->effort.data.data, in->forces, (size_t)m * sizeof(double));
+  memcpy(io->effort.data.data, in->effort ? in->effort : in->forces, (size_t)m * sizeof(double));
   /* the setpoint's cycle mod 2^32: effort arrays can be counted and paired (a forward
    * command controller reads only data) */
   for (int32_t i = 0; i < m; ++i) s->cable_active.data[i] = in->active[i] != 0;
@@ -480,7 +482,9 @@ int32_t cdpr_io_publish(cdpr_io_t *io, const rcl_publisher_t *setpoint_pub,
   memcpy(s->achieved, in->achieved, (size_t)n * sizeof(double));
   snprintf(s->method_name, sizeof s->method_name, "%s", in->method_name);
   s->head = *in;
+  if (in->effort) memcpy(s->effort, in->effort, (size_t)m * sizeof(double));
   s->head.forces = s->forces, s->head.active = s->active;
+  s->head.effort = in->effort ? s->effort : NULL;
   s->head.desired = s->desired, s->head.achieved = s->achieved;
   s->head.method_name = s->method_name;
   s->setpoint_pub = setpoint_pub, s->effort_pub = effort_pub;
@@ -516,6 +520,14 @@ static int took_arrival(cdpr_io_t *io) {
   while (sem_trywait(&io->arrival) == 0) { /* several arrivals: one cycle takes them all */
   }
   return 1;
+}
+
+/* Forget the arrivals counted so far: the caller takes the watched subscription's
+ * messages itself (the force node's rclpy take of JointState) and is about to. */
+void cdpr_io_drain_arrivals(cdpr_io_t *io) {
+  if (io->watched)
+    while (sem_trywait(&io->arrival) == 0) {
+    }
 }
 
 /* Sleep until a message arrives on the watched subscription that was not taken yet, or
