@@ -273,3 +273,35 @@ def test_inconsistent_cell_settings_are_refused(ros_domain, tmp_path, params, re
     code = proc.wait(60.0)
     assert code == 2, proc.log()
     assert reason in proc.log(), proc.log()
+
+
+def test_an_unusable_pose_holds_f_min_with_an_error(ros_domain, tmp_path):
+    """Lengths no pose fits (one cable 5 cm too long: RMS residual > fk_max_residual) are
+    not used: PoseEstimate converged false with the reason, setpoints at f_min, an ERROR in
+    the log; consistent lengths again: control resumes (cold start)."""
+    force = _start(ros_domain, tmp_path)
+    probe = Probe()
+    extra = np.zeros(ROBOT.m)
+    extra[2] = 0.05
+    try:
+        probe.wait_ready(force)
+        bad = set(probe.stream(100, time.time_ns(), extra_length=extra))
+        probe.spin(0.2)
+        good = set(probe.stream(100, time.time_ns()))
+        probe.spin(0.3)
+    finally:
+        probe.close()
+        force.stop()
+    log = force.log()
+    poses = [p for p in probe.pose if _stamp(p.header.stamp) in bad]
+    assert poses and all(not p.converged for p in poses), log
+    assert "inconsistent lengths" in poses[0].status
+    held = [s for s in probe.sp if _stamp(s.state_stamp) in bad]
+    assert held and all(np.allclose(s.forces, ROBOT.f_min) for s in held), held[0].forces
+    assert "pose from forward kinematics not usable, holding f_min: inconsistent" in log, log
+    assert "[ERROR]" in log, log
+    recovered = [p for p in probe.pose if _stamp(p.header.stamp) in good]
+    assert recovered[0].cold_start and recovered[-1].converged, recovered[0]
+    want = _reference_forces(X_TRUE, XD_TRUE, set())
+    answered = [s for s in probe.sp if _stamp(s.state_stamp) in good]
+    np.testing.assert_allclose(answered[-1].forces, want, atol=1e-6)

@@ -25,7 +25,7 @@ from std_msgs.msg import Float64MultiArray
 
 from cdpr_core.distribution import DistributionResult, Producer
 from cdpr_core.errors import CdprError
-from cdpr_core.robot import load_robot, resolve_robot_file, robot_from_dict
+from cdpr_core.robot import effort_from_tension, load_robot, resolve_robot_file, robot_from_dict
 from cdpr_force_node.node import pose_from_state
 from cdpr_msgs.msg import PlatformState, WinchSetpoint
 from cdpr_ros_common import rt_io
@@ -241,6 +241,27 @@ def _result(rng, m: int, n: int, producer: Producer) -> DistributionResult:
     return DistributionResult(
         rng.uniform(0, 100, m), producer, producer is Producer.PUNCTURE, rng.normal(size=n), "ok"
     )
+
+
+@pytest.mark.parametrize("threaded", [False, True])
+def test_effort_array_in_joint_units(rig, threaded):
+    """With effort gains (a robot with winches) the effort array holds the drum torques
+    tau_i = effort_from_tension(winch_i, f_i) [N m]; the setpoint keeps the forces [N]."""
+    robot = _robot(6)
+    gain = np.array([effort_from_tension(w, 1.0) for w in robot.winches])
+    io = rig.make_io(robot, threaded=threaded, effort_gain=gain)
+    rng = np.random.default_rng(5)
+    sent = []
+    for k in range(10):
+        res = _result(rng, robot.m, robot.n, Producer.PUNCTURE)
+        state = (None, None, (17 + k, 0), 0.0, (), 0)
+        io.publish(res, np.zeros(robot.n), np.ones(robot.m, bool), 0.0, state, k, 0, "puncture")
+        sent.append(res.forces.copy())
+    assert rig.spin_until(lambda: len(rig.sp) == 10 and len(rig.eff) == 10)
+    for msg, eff, f in zip(rig.sp, rig.eff, sent, strict=True):
+        np.testing.assert_array_equal(msg.forces, f)
+        want = [effort_from_tension(w, fi) for w, fi in zip(robot.winches, f, strict=True)]
+        np.testing.assert_allclose(eff.data, want, rtol=1e-15)
 
 
 @pytest.mark.parametrize("threaded", [False, True])
