@@ -262,19 +262,21 @@ class PoseEstimator:
 
 class SetpointWindow:
     """The setpoints [N] given to the drives over the last ``window`` [s], for comparing
-    measured tensions: :meth:`minimum` is the per-cable smallest of them (NaN before the
-    first). A ring of ``capacity`` entries (at 2 kHz, 64 cover 32 ms).
+    measured tensions: :meth:`minimum` is the per-cable smallest of them, NaN (no evidence)
+    until the history covers the whole window (at start-up the drives are still ramping to
+    the first setpoint). A ring of ``capacity`` entries (at 2 kHz, 64 cover 32 ms).
 
     >>> w = SetpointWindow(2, 0.005)
     >>> w.push(0.000, np.array([5.0, 50.0])); w.push(0.004, np.array([50.0, 60.0]))
-    >>> w.minimum(0.004).tolist(), w.minimum(0.0075).tolist()
-    ([5.0, 50.0], [50.0, 60.0])
+    >>> w.minimum(0.004).tolist(), w.minimum(0.0075).tolist(), w.minimum(0.0095).tolist()
+    ([nan, nan], [5.0, 50.0], [50.0, 60.0])
     """
 
     def __init__(self, m: int, window: float, capacity: int = 64) -> None:
         self.window = float(window)
         self._f = np.full((capacity, m), np.nan)
-        self._t = np.full(capacity, -np.inf)
+        self._t = np.full(capacity, np.inf)
+        self._seq = np.full(capacity, -1, dtype=np.int64)  # push order (times may tie)
         self._k = 0
 
     def push(self, t: float, forces: FloatArray) -> None:
@@ -285,13 +287,22 @@ class SetpointWindow:
         i = self._k % self._t.size
         self._f[i] = forces
         self._t[i] = t
+        self._seq[i] = self._k
         self._k += 1
 
     def minimum(self, now: float) -> FloatArray:
-        """Per-cable minimum over the setpoints of (now - window, now] (NaN: none)."""
-        recent = self._t > now - self.window
-        if not recent.any():
+        """Per-cable minimum over the setpoints of (now - window, now], and the last one
+        before (still applying at the window's start); NaN while the history is shorter.
+
+        # called from the 2 kHz tick
+        """
+        start = now - self.window
+        before = self._t <= start
+        if not before.any():
             return np.full(self._f.shape[1], np.nan)
+        recent = (self._t > start) & (self._t <= now)
+        last_before = int(np.argmax(np.where(before, self._seq, -1)))  # pushed in time order
+        recent[last_before] = True
         return self._f[recent].min(axis=0)
 
 

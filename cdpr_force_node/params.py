@@ -249,8 +249,9 @@ def _spec():  # built lazily so the maths package does not import rclpy at impor
           "need state_source joint_states", unit="-", choices=BREAK_SOURCES, read_only=True),
         S("break_tension_low", "double", 2.5, "detector: a measured tension below this is "
           "slack ...", unit="N", low=0.0, high=1.0e6, read_only=True),
-        S("break_setpoint_high", "double", 10.0, "... while the smallest setpoint of the "
-          "last break_setpoint_window exceeded this (must exceed break_tension_low)",
+        S("break_setpoint_high", "double", 4.0, "... while the smallest setpoint of the "
+          "last break_setpoint_window exceeded this (must exceed break_tension_low; keep it "
+          "below f_min, so that a broken cable held at f_min shows slack at once)",
           unit="N", low=0.0, high=1.0e6, low_open=True, read_only=True),
         S("break_setpoint_window", "double", 0.006, "detector: a tension is compared with "
           "the smallest setpoint published in this window (the drives follow a setpoint "
@@ -290,7 +291,7 @@ def _check_cell(values: dict[str, Any], robot: RobotModel) -> str | None:
         )
     if source == "joint_states" and robot.winches is None:
         return f"state_source 'joint_states' needs a winches section in robot {robot.name}"
-    low, high = values.get("break_tension_low", 2.5), values.get("break_setpoint_high", 10.0)
+    low, high = values.get("break_tension_low", 2.5), values.get("break_setpoint_high", 4.0)
     if not low < high:
         return f"break_tension_low ({low} N) must be < break_setpoint_high ({high} N)"
     res, fk = values.get("break_residual_max", 0.005), values.get("fk_max_residual", 0.01)

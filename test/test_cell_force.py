@@ -86,9 +86,7 @@ class Probe:
         self.breaks: list[CableBreak] = []
         n = self.node
         n.create_subscription(WinchSetpoint, topics.SETPOINT.name, self.sp.append, 5000)
-        n.create_subscription(
-            Float64MultiArray, topics.EFFORT_COMMANDS.name, self.eff.append, 5000
-        )
+        n.create_subscription(Float64MultiArray, topics.EFFORT_COMMANDS.name, self.eff.append, 5000)
         n.create_subscription(PoseEstimate, topics.POSE_ESTIMATE.name, self.pose.append, 5000)
         n.create_subscription(
             CableBreak, topics.CABLE_BREAK.name, self.breaks.append, topics.CABLE_BREAK.qos
