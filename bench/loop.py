@@ -14,14 +14,22 @@ deadline (the OS did not run the loop; the C wait only), GIL wait after it and D
 and the sim's pace (simulated time per wall time; 0.89 until the 0.3.2 lockstep fix).
 Goal on 2 cores: >= 1995 Hz, p99 <= 600 us, late <= 0.2 %, latency p99 <= 400 us.
 
+--state-source joint_states: the force node in cell mode (state_source joint_states, the
+pose by forward kinematics) fed by bench/joint_publisher.py (1 kHz JointState of a slow
+circle around the goal, no dynamics) instead of the sim; the latency is then the joint
+state's publish -> the setpoint's publish, lost states are gaps in the 1 ms stamp grid and
+the pace is the publisher's.
+
 Run: .venv/bin/python bench/loop.py [--seconds 30] [--repeat 2] [--candidates inline ...]
-     [--keep DIR]  (the bags and node logs stay in DIR)
+     [--keep DIR]  (the bags and node logs stay in DIR) [--state-source joint_states]
 """
 
 from __future__ import annotations
 
 import argparse
 import os
+import subprocess
+import sys
 import tempfile
 import time
 from pathlib import Path
@@ -29,11 +37,12 @@ from pathlib import Path
 import numpy as np
 from diagnostic_msgs.msg import DiagnosticArray
 from rclpy.serialization import deserialize_message
+from sensor_msgs.msg import JointState
 
 from cdpr_msgs.msg import PlatformState, WinchSetpoint
 from cdpr_ros_common import topics
 from cdpr_tools.bag import BagReader
-from cdpr_tools.procs import ROOT, NodeProcess, free_domain_id
+from cdpr_tools.procs import ROOT, NodeProcess, free_domain_id, ros_env
 
 PARAMS = ROOT / "config/params/paper_r2_rescue.yaml"
 # The YAML's setting: the force loop alone on CPU 1 (busy_wait), every other thread of the
@@ -77,7 +86,9 @@ def _ros_value(v: object) -> str:
     return str(v).lower() if isinstance(v, bool) else str(v)
 
 
-def run_candidate(name: str, seconds: float, out: Path) -> dict[str, float]:
+def run_candidate(
+    name: str, seconds: float, out: Path, state_source: str = "platform_state"
+) -> dict[str, float]:
     domain = free_domain_id()
     bag = out / f"loop_{name.replace('/', '_')}_{time.time_ns()}.mcap"  # repeats: new files
     base = ["--ros-args", "--params-file", str(PARAMS)]
@@ -85,6 +96,9 @@ def run_candidate(name: str, seconds: float, out: Path) -> dict[str, float]:
     args = list(base)
     for key, value in params.items():
         args += ["-p", f"{key}:={_ros_value(value)}"]
+    cell = state_source == "joint_states"
+    if cell:
+        args += ["-p", "state_source:=joint_states"]
     # free: the sim and the recorder on every CPU too, the sim at normal priority
     free = params.get("cpu_affinity") == _ALL
     others = ["-p", f"cpu_affinity:={_ALL}", "-p", "fifo_priority:=0"] if free else []
@@ -93,6 +107,19 @@ def run_candidate(name: str, seconds: float, out: Path) -> dict[str, float]:
     time.sleep(1.0)
     rec = NodeProcess("recorder", ["-o", str(bag), *base, *others], domain, logs)
     time.sleep(1.5)
+    if cell:
+        with open(logs / "joint_publisher.log", "w") as log:
+            cmd = [sys.executable, str(ROOT / "bench/joint_publisher.py"), "--seconds",
+                   str(seconds)]  # fmt: skip
+            pub = subprocess.Popen(cmd, env=ros_env(domain), stdout=log, stderr=subprocess.STDOUT)
+            try:
+                pub.wait(seconds + 60.0)
+            finally:
+                if pub.poll() is None:
+                    pub.kill()
+                for p in (force, rec):
+                    p.stop()
+        return analyse(bag, topics.JOINT_STATES.name)
     sim_args = [*base, "-p", f"max_duration:={seconds}", *others]
     sim = NodeProcess("sim_node", sim_args, domain, logs)
     try:
@@ -103,7 +130,7 @@ def run_candidate(name: str, seconds: float, out: Path) -> dict[str, float]:
     return analyse(bag)
 
 
-def analyse(bag: Path) -> dict[str, float]:
+def analyse(bag: Path, state_topic: str = topics.STATE.name) -> dict[str, float]:
     """The figures of one run from its bag (see the module docstring).
 
     Each state is paired with the first setpoint computed from it (the lowest cycle whose
@@ -118,18 +145,22 @@ def analyse(bag: Path) -> dict[str, float]:
     first: dict[int, tuple[int, int, float, int, int]] = {}
     stamps, all_cycles = [], []
     worst = {"max_wake_late_s": np.nan, "max_gil_wait_s": np.nan, "max_publish_s": np.nan}
-    for m in reader.messages([topics.STATE.name, topics.SETPOINT.name, topics.DIAGNOSTICS.name]):
+    for m in reader.messages([state_topic, topics.SETPOINT.name, topics.DIAGNOSTICS.name]):
         if m.topic == topics.DIAGNOSTICS.name:
             for status in deserialize_message(m.data, DiagnosticArray).status:
                 for kv in status.values:
                     if kv.key in worst:
                         worst[kv.key] = np.fmax(worst[kv.key], float(kv.value))
             continue
-        if m.topic == topics.STATE.name:
-            s = deserialize_message(m.data, PlatformState)
+        if m.topic == state_topic:
+            joint = state_topic == topics.JOINT_STATES.name
+            s = deserialize_message(m.data, JointState if joint else PlatformState)
             stamp = s.header.stamp.sec * 10**9 + s.header.stamp.nanosec
             state_rx[stamp] = m.log_time_ns
-            steps.append(s.step)
+            # joint states carry no step counter: their place on the 1 ms grid
+            steps.append(round((stamp - sim_t[0][0]) * 1e-6) if joint and sim_t else 0)
+            if not joint:
+                steps[-1] = s.step
             sim_t.append((stamp, m.log_time_ns))
             continue
         sp = deserialize_message(m.data, WinchSetpoint)
@@ -183,6 +214,10 @@ def main() -> None:
     ap.add_argument("--candidates", nargs="*", default=list(CANDIDATES), choices=list(CANDIDATES))
     ap.add_argument("--repeat", type=int, default=1, help="runs per candidate (the spread)")
     ap.add_argument("--keep", type=Path, help="keep the bags and node logs in this directory")
+    ap.add_argument(
+        "--state-source", choices=("platform_state", "joint_states"), default="platform_state",
+        help="joint_states: the force node in cell mode, fed by bench/joint_publisher.py",
+    )  # fmt: skip
     args = ap.parse_args()
     print(
         f"{args.seconds:g} s per candidate; periods from setpoint stamps; latency: sim publish "
@@ -197,7 +232,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as tmp:
         out = args.keep or Path(tmp)
         for name in [c for c in args.candidates for _ in range(args.repeat)]:
-            r = run_candidate(name, args.seconds, out)
+            r = run_candidate(name, args.seconds, out, args.state_source)
             print(
                 f"| {name} | {r['rate_hz']:.1f} | {r['p50_us']:.0f} / {r['p99_us']:.0f} / "
                 f"{r['max_us']:.0f} | {r['late_pct']:.2f} | {r['compute_us']:.1f} | "

@@ -103,6 +103,15 @@ class JointMap:
         self.names = self.arrays.names
         self._index = {name: i for i, name in enumerate(self.names)}
         self._cache: dict[tuple[str, ...], NDArray[np.intp] | str] = {}
+        a, m = self.arrays, len(self.names)
+        self._raw = np.zeros((3, m))  # positions, velocities, efforts in cable order
+        # the MAX_* bounds in joint units (|l_0| counted against the length bound)
+        with np.errstate(divide="ignore"):
+            self._raw_bound = np.vstack([
+                (MAX_LENGTH - np.abs(a.l0)) / np.abs(a.gain),
+                np.full(m, MAX_LENGTH_RATE) / np.abs(a.gain),
+                np.full(m, MAX_TENSION) / np.abs(a.tension_gain),
+            ])  # fmt: skip
 
     def order(self, names: tuple[str, ...]) -> NDArray[np.intp]:
         """perm with message entry perm[i] belonging to cable i; raises InputError (cached
@@ -153,23 +162,18 @@ class JointMap:
                 f"{eff.size} efforts"
             )
         a = self.arrays
-        rho = a.l0 + a.gain * pos[perm]
-        rate = a.gain * vel[perm]
-        f = a.tension_gain * eff[perm]
-        with np.errstate(invalid="ignore", over="ignore"):
-            finite = np.isfinite(rho).all() and np.isfinite(rate).all() and np.isfinite(f).all()
-            if not finite:
+        raw = self._raw
+        raw[0], raw[1], raw[2] = pos[perm], vel[perm], eff[perm]
+        # one test for NaN, Inf and absurd values (NaN compares False); the reason after
+        if not (np.abs(raw) <= self._raw_bound).all():
+            if not np.isfinite(raw).all():
                 raise InputError("joint state contains NaN or Inf")
-            if (
-                np.abs(rho).max() > MAX_LENGTH
-                or np.abs(rate).max() > MAX_LENGTH_RATE
-                or np.abs(f).max() > MAX_TENSION
-            ):
-                raise InputError(
-                    f"joint state out of bounds (|length| <= {MAX_LENGTH:g} m, |rate| <= "
-                    f"{MAX_LENGTH_RATE:g} m/s, |tension| <= {MAX_TENSION:g} N)"
-                )
-        return rho, rate, f
+            raise InputError(
+                f"joint state out of bounds (|length| <= {MAX_LENGTH:g} m, |rate| <= "
+                f"{MAX_LENGTH_RATE:g} m/s, |tension| <= {MAX_TENSION:g} N)"
+            )
+        rho = a.l0 + a.gain * raw[0]
+        return rho, a.gain * raw[1], a.tension_gain * raw[2]
 
 
 @dataclass(frozen=True)
@@ -249,7 +253,10 @@ class PoseEstimator:
             return PoseEstimate(None, None, fk, cold, mask, False, fk.reason)
         self._x = fk.x
         try:
-            xd = pose_rate(self.robot, fk.x, rate, mask)
+            if self._solver is not None:
+                xd = self._solver.rate(fk.x, rate, mask)
+            else:
+                xd = pose_rate(self.robot, fk.x, rate, mask)
         except (CdprError, np.linalg.LinAlgError) as err:  # a singular Jacobian: no rate
             return PoseEstimate(None, None, fk, cold, mask, False, f"pose rate: {err}")
         return PoseEstimate(fk.x, xd, fk, cold, mask, True, "ok")

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 from numpy.typing import NDArray
 
-from .forward_kinematics import FkResult, forward_kinematics
+from .forward_kinematics import FkResult, forward_kinematics, pose_rate
 
 __all__ = [
     "MAX_M",
@@ -122,6 +122,8 @@ def bind(lib: ctypes.CDLL) -> ctypes.CDLL:
     lib.cdpr_wrench.restype = ctypes.c_int
     lib.cdpr_fk.argtypes = [ctypes.c_void_p]
     lib.cdpr_fk.restype = ctypes.c_int
+    lib.cdpr_fk_rate.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+    lib.cdpr_fk_rate.restype = ctypes.c_int
     return lib
 
 
@@ -358,6 +360,9 @@ class CompiledFk:
         )  # fmt: skip
         self._ref = ctypes.addressof(self._s)
         self._fn = lib.cdpr_fk
+        self._rate_fn = lib.cdpr_fk_rate
+        self.rates, self.xd = np.zeros(m), np.zeros(n)
+        self._rate_args = (self.rates.ctypes.data, self.xd.ctypes.data)
         self._options = dict(xtol=xtol, max_iter=max_iter, max_cond=max_cond,
                              max_rms_residual=max_rms_residual, min_length=min_length)  # fmt: skip
 
@@ -376,6 +381,20 @@ class CompiledFk:
         reason = "" if status == 0 else self._reason(status, int(self.intact.sum()))
         return FkResult(self.x.copy(), self.residual.copy(), s.cond, s.iterations, not reason,
                         reason)  # fmt: skip
+
+    def rate(self, x: FloatArray, length_rates: FloatArray, intact=None) -> FloatArray:
+        """Pose rate x_dot = J^+ rho_dot at pose x over ``intact`` [m/s, rad/s], the twin of
+        :func:`forward_kinematics.pose_rate` (QR least squares); where the C solve refuses
+        (bad input, too few cables, singular J) the numpy path answers or raises.
+
+        # called from the 2 kHz tick
+        """
+        self.x[:] = x
+        self.intact[:] = True if intact is None else intact
+        self.rates[:] = length_rates
+        if self._rate_fn(self._ref, *self._rate_args) != 0:
+            return pose_rate(self.robot, x, length_rates, intact)
+        return self.xd.copy()
 
     def _reason(self, status: int, k: int) -> str:
         s, n = self._s, self.robot.pose_size

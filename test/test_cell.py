@@ -182,3 +182,22 @@ def test_detector_pipeline_no_false_detection_and_a_fast_break():
         o = b.run(R2, b.GOAL, 0.35, rng, break_at=(cable, 0.3))
         assert o.false == [] and [c for _, c, _ in o.detected] == [cable]
         assert o.detected[0][0] - 0.3 <= 0.005  # 1 ms delay + debounce 3 at 1 kHz
+
+
+@pytest.mark.skipif(True not in _solvers(), reason="compiled kernel not built")
+@pytest.mark.parametrize("robot", [R2, IPANEMA], ids=lambda r: r.name)
+def test_compiled_pose_rate_matches_the_numpy_least_squares(robot):
+    from cdpr_core.compiled import CompiledFk
+    from cdpr_core.forward_kinematics import pose_rate
+
+    fk = CompiledFk(robot)
+    rng = np.random.default_rng(6)
+    centre = np.zeros(robot.pose_size)
+    centre[: robot.workspace.shape[0]] = robot.workspace.mean(axis=1)
+    for _ in range(20):
+        x = centre + rng.uniform(-0.1, 0.1, robot.pose_size)
+        rate = rng.normal(size=robot.m)
+        intact = np.ones(robot.m, bool)
+        intact[rng.integers(robot.m)] = False
+        want = pose_rate(robot, x, rate, intact)
+        np.testing.assert_allclose(fk.rate(x, rate, intact), want, atol=1e-12)

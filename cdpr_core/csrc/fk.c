@@ -280,3 +280,25 @@ int cdpr_fk(cdpr_fk_t *s) {
     s->cond = condition(J, k, n);
     return finish(s, FK_NO_CONVERGENCE, NULL, k);
 }
+
+/* Pose rate x_dot = J^+ rho_dot at the pose s->x over the intact cables: the compiled twin of
+ * forward_kinematics.pose_rate (least squares by Householder QR, not the normal equations).
+ * rate: m length rates [m/s] (those of broken cables ignored); xd: n out. Returns FK_OK,
+ * FK_BAD_INPUT (sizes, non-finite x or intact rates), FK_TOO_FEW, FK_SINGULAR (a zero-length
+ * cable) or FK_COND (J rank deficient). */
+int cdpr_fk_rate(const cdpr_fk_t *s, const double *rate, double *xd) {
+    const int n = s->n, m = s->m;
+    if (m < 1 || m > FK_MAXM || n < 2 || n > FK_MAXN) return FK_BAD_INPUT;
+    for (int j = 0; j < n; ++j)
+        if (!isfinite(s->x[j])) return FK_BAD_INPUT;
+    double rho[FK_MAXM], J[FK_MAXM * FK_MAXN], y[FK_MAXM];
+    int k = 0;
+    for (int i = 0; i < m; ++i)
+        if (s->intact[i]) {
+            if (!isfinite(rate[i])) return FK_BAD_INPUT;
+            y[k++] = rate[i];
+        }
+    if (k < n) return FK_TOO_FEW;
+    if (lengths_jacobian(s, s->x, rho, J) != 0) return FK_SINGULAR;
+    return qr_solve(J, y, k, n, xd, 1e-12) == 0 ? FK_OK : FK_COND;
+}
