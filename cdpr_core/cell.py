@@ -39,8 +39,8 @@ __all__ = [
     "MAX_LENGTH",
     "MAX_LENGTH_RATE",
     "MAX_TENSION",
+    "FkEstimate",
     "JointMap",
-    "PoseEstimate",
     "PoseEstimator",
     "SetpointWindow",
     "WinchArrays",
@@ -177,7 +177,7 @@ class JointMap:
 
 
 @dataclass(frozen=True)
-class PoseEstimate:
+class FkEstimate:
     """One forward-kinematics estimate: the pose x [m, rad] and its rate [m/s, rad/s]
     (None when not ``ok``), the solve, whether it was cold, the cables used, and status
     ("ok" or why the pose must not be used)."""
@@ -232,7 +232,7 @@ class PoseEstimator:
             return self._solver.solve(rho, x0, mask)
         return forward_kinematics(self.robot, rho, x0, mask, **self.options)
 
-    def update(self, rho: FloatArray, rate: FloatArray, intact: BoolArray) -> PoseEstimate:
+    def update(self, rho: FloatArray, rate: FloatArray, intact: BoolArray) -> FkEstimate:
         """Estimate from lengths rho [m] and rates [m/s] over the intact cables (m,).
 
         A warm start that fails is retried cold at once; a pose that fails both makes the
@@ -250,7 +250,7 @@ class PoseEstimator:
                 cold, fk = True, self._cold(rho, mask)
         if not fk.converged:
             self._x = None
-            return PoseEstimate(None, None, fk, cold, mask, False, fk.reason)
+            return FkEstimate(None, None, fk, cold, mask, False, fk.reason)
         self._x = fk.x
         try:
             if self._solver is not None:
@@ -258,8 +258,8 @@ class PoseEstimator:
             else:
                 xd = pose_rate(self.robot, fk.x, rate, mask)
         except (CdprError, np.linalg.LinAlgError) as err:  # a singular Jacobian: no rate
-            return PoseEstimate(None, None, fk, cold, mask, False, f"pose rate: {err}")
-        return PoseEstimate(fk.x, xd, fk, cold, mask, True, "ok")
+            return FkEstimate(None, None, fk, cold, mask, False, f"pose rate: {err}")
+        return FkEstimate(fk.x, xd, fk, cold, mask, True, "ok")
 
     def _cold(self, rho: FloatArray, mask: BoolArray) -> FkResult:
         if self._solver is None:

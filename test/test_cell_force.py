@@ -98,6 +98,20 @@ class Probe:
         while time.monotonic() < end:
             self.ex.spin_once(timeout_sec=0.002)
 
+    def drain(self, last_stamp: int, timeout: float = 20.0) -> None:
+        """Spin until the setpoints and pose estimates answering ``last_stamp`` are in (a
+        loaded machine's probe lags behind its 5 kHz of input), then a little more."""
+        end = time.monotonic() + timeout
+
+        def done() -> bool:
+            sp = any(_stamp(s.state_stamp) >= last_stamp for s in self.sp[-50:])
+            pose = any(_stamp(p.header.stamp) >= last_stamp for p in self.pose[-50:])
+            return sp and pose
+
+        while not done() and time.monotonic() < end:
+            self.spin(0.05)
+        self.spin(0.2)
+
     def wait_ready(self, force: NodeProcess) -> None:
         end = time.monotonic() + 30.0
         while (self.pub.get_subscription_count() == 0 or not self.sp) and time.monotonic() < end:
@@ -145,8 +159,9 @@ def test_pose_setpoints_and_efforts_follow_the_joint_state(ros_domain, tmp_path,
     probe = Probe()
     try:
         probe.wait_ready(force)
-        stamps = set(probe.stream(300, time.time_ns()))
-        probe.spin(0.3)
+        sent = probe.stream(300, time.time_ns())
+        probe.drain(sent[-1])
+        stamps = set(sent)
     finally:
         probe.close()
         force.stop()
@@ -198,8 +213,9 @@ def test_bad_joint_states_are_dropped_with_a_warning(ros_domain, tmp_path):
             probe.pub.publish(msg)
             probe.spin(0.001)
         probe.spin(0.3)
-        good = set(probe.stream(100, time.time_ns()))  # still alive and answering
-        probe.spin(0.3)
+        sent = probe.stream(100, time.time_ns())  # still alive and answering
+        probe.drain(sent[-1])
+        good = set(sent)
     finally:
         probe.close()
         code = force.stop()
@@ -225,6 +241,8 @@ def test_a_break_is_detected_within_the_debounce(ros_domain, tmp_path, io):
     runaway = 3.0  # m/s: the drum pays out cable without load
     try:
         probe.wait_ready(force)
+        # detector only: the node does not subscribe to /cdpr/cable_break (the probe does)
+        assert probe.node.count_subscribers(topics.CABLE_BREAK.name) == 1
         t0 = time.time_ns()
         probe.stream(200, t0)
         tensions = TENSIONS.copy()
@@ -237,7 +255,7 @@ def test_a_break_is_detected_within_the_debounce(ros_domain, tmp_path, io):
                 1, t0 + (200 + j) * 10**6, tensions=tensions, extra_length=extra_l,
                 extra_rate=extra_r,
             )  # fmt: skip
-        probe.spin(0.5)
+        probe.drain(broken[-1])
     finally:
         probe.close()
         force.stop()
@@ -250,7 +268,9 @@ def test_a_break_is_detected_within_the_debounce(ros_domain, tmp_path, io):
     assert f"cable {k} break detected" in log and "tension 0.00 N" in log, log
     assert f"cable {k} removed from the distribution (detector" in log, log
     after = [s for s in probe.sp if _stamp(s.state_stamp) >= broken[10]]
-    assert after and all(not s.cable_active[k] and s.forces[k] == 0.0 for s in after), log
+    poses = [(p.status, p.cold_start, list(p.cable_used)) for p in probe.pose
+             if _stamp(p.header.stamp) >= broken[3]]  # fmt: skip
+    assert after and all(not s.cable_active[k] and s.forces[k] == 0.0 for s in after), poses
 
 
 @pytest.mark.parametrize(
@@ -285,8 +305,9 @@ def test_an_unusable_pose_holds_f_min_with_an_error(ros_domain, tmp_path):
         probe.wait_ready(force)
         bad = set(probe.stream(100, time.time_ns(), extra_length=extra))
         probe.spin(0.2)
-        good = set(probe.stream(100, time.time_ns()))
-        probe.spin(0.3)
+        sent = probe.stream(100, time.time_ns())
+        probe.drain(sent[-1])
+        good = set(sent)
     finally:
         probe.close()
         force.stop()
