@@ -204,7 +204,7 @@ def main(argv: list[str] | None = None) -> int:
     minutes = steps * DT / 60.0
     print(f"false detections: {len(false)} in {minutes:.1f} simulated min "
           f"({episodes} rescue episodes of {EPISODE:.0f} s + {half:.0f} s at rest), "
-          f"{len(false) / minutes:.3f} per min; unusable poses: {fk_fail}")  # fmt: skip
+          f"{len(false) / minutes:.3f} per min; unusable poses: {fk_fail}", flush=True)  # fmt: skip
     for f in false[:10]:
         print("  ", f)
     latencies, missed = [], 0
