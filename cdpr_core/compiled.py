@@ -122,8 +122,6 @@ def bind(lib: ctypes.CDLL) -> ctypes.CDLL:
     lib.cdpr_wrench.restype = ctypes.c_int
     lib.cdpr_fk.argtypes = [ctypes.c_void_p]
     lib.cdpr_fk.restype = ctypes.c_int
-    lib.cdpr_fk_rate.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
-    lib.cdpr_fk_rate.restype = ctypes.c_int
     return lib
 
 
@@ -360,7 +358,9 @@ class CompiledFk:
         )  # fmt: skip
         self._ref = ctypes.addressof(self._s)
         self._fn = lib.cdpr_fk
-        self._rate_fn = lib.cdpr_fk_rate
+        self._rate_fn = lib.cdpr_fk_rate  # (the fk struct, rates, x_dot out) -> status
+        self._rate_fn.argtypes = [ctypes.c_void_p, ctypes.c_void_p, ctypes.c_void_p]
+        self._rate_fn.restype = ctypes.c_int
         self.rates, self.xd = np.zeros(m), np.zeros(n)
         self._rate_args = (self.rates.ctypes.data, self.xd.ctypes.data)
         self._options = dict(xtol=xtol, max_iter=max_iter, max_cond=max_cond,
