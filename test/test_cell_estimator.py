@@ -1,4 +1,4 @@
-"""cdpr_core.cell_estimator, ROS-free: joint states mapped by name and decoded with the robot's winch
+"""cdpr_core.cell_estimator (ROS-free): joint states mapped by name, decoded by the winch
 formulas (checked per cable against cdpr_core.robot's scalar functions), the pose estimator
 (compiled and numpy) against known poses, the setpoint window against a brute-force
 minimum, and the detector pipeline of bench/detector.py on a short closed-loop run with the
