@@ -33,7 +33,10 @@ from cdpr_tools.run_analysis import (
 
 # The force node on /joint_states with its own detector: no state and no break from the sim.
 CELL_FORCE_ARGS = ["-p", "state_source:=joint_states", "-p", "break_source:=detector"]
-CELL_SIM_ARGS = ["-p", "interface:=cell"]
+# The break 10 ms into the motion, with the controller running: the rescue YAML breaks the
+# cable at motion time 0, while the sim still holds the platform and the force node may not
+# be listening yet, so a detection latency would measure the start-up, not the detector.
+CELL_SIM_ARGS = ["-p", "interface:=cell", "-p", "break_time:=0.01"]
 
 
 def run_demo(
@@ -82,14 +85,15 @@ def run_demo(
     )
     viz = NodeProcess("viz_node", ros_args, domain_id, log_dir)  # markers, into the bag
     time.sleep(3.5)  # the recorder's discovery wait and parameter query
-    # The sim's listeners: the YAML counts force node + recorder; the viz node subscribes too
-    # and must not stand in for the recorder.
+    # The sim's listeners: the YAML counts force node + recorder; the viz node subscribes to
+    # the states too and must not stand in for the recorder (in cell mode the sim counts the
+    # /joint_states readers, which the viz node is not).
     listeners = int(params["cdpr_sim_node"]["ros__parameters"].get("wait_for_subscribers", 0))
     sim_args = [
         *ros_args,
         *sim_cell,
         "-p",
-        f"wait_for_subscribers:={listeners + 1 if listeners else 0}",
+        f"wait_for_subscribers:={listeners + 1 if listeners and not cell else listeners}",
     ]
     sim = NodeProcess("sim_node", sim_args, domain_id, log_dir)
     try:

@@ -78,10 +78,13 @@ def load_run(path: str | Path) -> RunData:
             f"{path}: needs platform states and setpoints, got {len(states)} and {len(sets)}"
         )
     st_ns = np.array([_stamp_ns(s.header.stamp) for s, _ in states], dtype=np.int64)
+    # The motion starts with the first applied setpoint (drive_state ACTIVE). In cell mode
+    # the drives already pull f_min while the sim holds, so applied forces do not tell.
+    active = np.array([s.drive_state == PlatformState.DRIVE_ACTIVE for s, _ in states])
     applied = np.array(
         [np.sum(s.applied_forces) if len(s.applied_forces) else 0.0 for s, _ in states]
     )
-    moving = np.flatnonzero(applied > 0)
+    moving = np.flatnonzero(active) if active.any() else np.flatnonzero(applied > 0)
     t0_ns = int(st_ns[moving[0] - 1 if moving.size and moving[0] > 0 else 0])
     d = 3 if states[0][0].dof == 6 else 2
     pos = np.array(
@@ -172,9 +175,7 @@ def summarize(
         "force_max_N": float(fa.max()),
         "force_min_N": float(fa.min()),
         "forces_within_limits": bool(np.all(fa >= f_min - 1e-9) and np.all(fa <= f_max + 1e-9)),
-        "broken_cable_forces_zero": bool(np.all(f[:, ~active_cols] == 0.0))
-        if active_cols is not None and (~active_cols).any()
-        else True,
+        "broken_cable_forces_zero": _broken_forces_zero(run),
         "rate_hz": float((len(run.set_stamp_ns) - 1) / span) if span > 0 else float("nan"),
         "period_p99_us": float(np.percentile(periods, 99) * 1e6) if periods.size else float("nan"),
         "late_cycles": int(np.sum(periods > 1.5 * np.median(periods))) if periods.size else 0,
@@ -185,6 +186,17 @@ def summarize(
             * 1e6
         ),
     }
+
+
+def _broken_forces_zero(run: RunData) -> bool:
+    """Each broken cable's setpoint is exactly 0 from the setpoint after its last break
+    event on (the sim's event, or the detector's, which comes later and removes it)."""
+    ok = True
+    for cable in {c for _t, c, _why in run.breaks}:
+        t_removed = max(t for t, c, _why in run.breaks if c == cable)
+        after = run.t_set > t_removed
+        ok = ok and bool(np.all(run.forces[after, cable] == 0.0))
+    return ok
 
 
 def format_summary(s: dict) -> str:
