@@ -409,6 +409,14 @@ class ForceDistributor:
             and cfg.blend_margin < 0.5 * float((self._hi_a - self._lo_a).min())
         )
         self._subsets = facet_subsets(self.n, idx.size) if self._blend_on else None
+        # Why a requested blend is off (the node warns with it); "" when on or not asked.
+        self.blend_off_reason = ""
+        if cfg.blend_margin > 0.0 and not self._blend_on:
+            self.blend_off_reason = (
+                f"blend_margin {cfg.blend_margin:g} N has no effect: the blend needs method "
+                f"auto (got {cfg.method.name.lower()}) and n <= intact cables <= 20 "
+                f"(got {idx.size})"
+            )
         self._kernel = self._make_kernel()
         self._cmargin = (
             _compiled.CompiledMargin(self._kernel, cfg.blend_margin)

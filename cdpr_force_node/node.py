@@ -223,6 +223,8 @@ class ForceNode(Node):
             self._thread = threading.Thread(
                 target=self._loop_thread, name="cdpr_force_loop", daemon=True
             )
+        if self.distributor.blend_off_reason:
+            self.get_logger().warn(self.distributor.blend_off_reason)
         if values["cpu_affinity"] and (why := pin_process(values["cpu_affinity"])):
             self.get_logger().warn(f"cpu_affinity: {why}")
         prio = values["middleware_fifo_priority"]

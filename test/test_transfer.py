@@ -272,3 +272,18 @@ def test_rescues_with_the_defaults_switch_without_a_jump(name) -> None:
         assert x["force_jump_N"] <= 2.0 * x["typical_step_change_N"] + 1e-9, x
     assert s["t_end_s"] <= 1.10 * paper["t_end_s"]
     assert s["bounds"]["within_bounds"] and s["bounds"]["broken_cables_zero"]
+
+
+def test_a_blend_that_cannot_act_says_why() -> None:
+    """blend_margin asks for the blend; where it cannot act (another method, too many
+    cables) the distributor names the reason, which the force node logs as a WARN."""
+    lo, hi = np.full(4, 5.0), np.full(4, 150.0)
+    on = ForceDistributor(2, lo, hi, DistributorConfig(method=Method.AUTO, blend_margin=10))
+    assert on.blend_off_reason == ""
+    qp = ForceDistributor(2, lo, hi, DistributorConfig(method=Method.AUTO_QP, blend_margin=10))
+    assert "auto_qp" in qp.blend_off_reason and "no effect" in qp.blend_off_reason
+    lo21, hi21 = np.full(21, 5.0), np.full(21, 150.0)
+    big = ForceDistributor(2, lo21, hi21, DistributorConfig(method=Method.AUTO, blend_margin=10))
+    assert "21" in big.blend_off_reason
+    off = ForceDistributor(2, lo, hi, DistributorConfig(method=Method.AUTO_QP, blend_margin=0))
+    assert off.blend_off_reason == ""
