@@ -152,6 +152,7 @@ class ForceNode(Node):
         self._warned: dict[str, float] = {}  # warning kind -> when it was last logged
         self._expected_frame: str = values["expected_frame_id"]
         self._joint_mode = values["state_source"] == "joint_states"
+        self._poses_due: list[tuple] = []  # (estimate, tension, stamp) taken this cycle
         self._kind = "joint state" if self._joint_mode else "platform state"
         self._newest_ns = -(2**63)  # rclpy path: stamp of the newest state kept
         self._reanchored = False  # in this stale episode, stamps may go back again
@@ -462,7 +463,9 @@ class ForceNode(Node):
         self._fk_cond.update(not est.ok, est.status)
         if self._detector is not None:
             self._detect(est, tension, rate, stamp)
-        self._publish_pose(est, tension, stamp)
+        # Published after this cycle's setpoint: an rclpy publish (~50 us) must not stand
+        # between a state and the forces that answer it.
+        self._poses_due.append((est, tension, stamp))
         self.latest_state = (est.x, est.x_dot, stamp, fresh[0], (), fresh[1])
 
     def _detect(self, est, tension, rate, stamp: tuple[int, int]) -> None:
@@ -731,6 +734,8 @@ class ForceNode(Node):
         # content check, a drive) can take it for an answer to the last state it sent.
         self._publish(res, w, compute, _NO_STATE if stale else state, snap)
         self._account(t0, compute, res.producer)
+        while self._poses_due:
+            self._publish_pose(*self._poses_due.pop(0))
 
     def _on_stale_change(self, stale: bool, state: tuple | None, t0: float) -> None:
         """Log the start and end of a stale episode.
