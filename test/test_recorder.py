@@ -264,7 +264,12 @@ def test_recorder_sigterm_closes_valid_file(ros_domain: int, tmp_path: Path) -> 
         node = Node("talker", context=ctx)
         pub = node.create_publisher(UInt16, topics.REQUEST_BREAK.name, topics.REQUEST_BREAK.qos)
         untyped = node.create_publisher(String, "/extra/untyped", 10)  # type from the graph
-        rec = start_recorder(out, tmp_path, "--param-nodes", "--topics", "/extra/untyped")
+        # The untyped topic's type comes from the graph: the recorder must discover this
+        # node's publisher within its discovery wait (0.3 s was a race, lost ~half the time
+        # once the topic table had 11 topics to subscribe).
+        rec = start_recorder(
+            out, tmp_path, "--param-nodes", "--topics", "/extra/untyped", "--discovery-wait", "3.0"
+        )
         try:
             wait_matched([pub, untyped])
             for k in range(10):

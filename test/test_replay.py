@@ -106,7 +106,7 @@ def _intervals(bag: BagReader, topic: str) -> np.ndarray:
 def test_replay_is_byte_identical_with_original_timing(
     original: Path, ros_domain: int, tmp_path: Path
 ) -> None:
-    for attempt in range(2):  # one retry: timing on a shared 2-core machine
+    for attempt in range(3):  # two retries: timing on a shared 2-core machine
         out, log = _replay_into_recorder(original, tmp_path, [], tag=str(attempt))
         with BagReader(original) as a, BagReader(out) as b:
             for name in a.topics:

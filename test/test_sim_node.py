@@ -186,7 +186,8 @@ def test_check_params_reasons() -> None:
 
 
 def test_publishes_state_at_1khz_and_exits_after_max_duration(start_sim, probe) -> None:
-    sim = start_sim(max_duration=2.5, hold_until_first_setpoint=False)
+    # 6 s of motion: the probe must discover the sim before it exits (2.5 s lost that race)
+    sim = start_sim(max_duration=6.0, hold_until_first_setpoint=False)
     assert probe.spin_until(lambda: len(probe.states) > 0, 10.0), sim.output()
     probe.states.clear()
     probe.spin_for(1.0)
@@ -204,7 +205,7 @@ def test_publishes_state_at_1khz_and_exits_after_max_duration(start_sim, probe) 
     assert list(last.rpy) == [0.0, 0.0, 0.0]
     assert sim.wait(timeout=10.0) == 0
     out = sim.output()
-    assert "stopped after 2500 steps" in out, out
+    assert "stopped after 6000 steps" in out, out
 
 
 def test_scheduled_break_is_published_once_and_late_joiners_get_it(
