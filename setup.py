@@ -11,11 +11,11 @@ package_name = "cdpr_control"
 _RT_IO_HEADERS = [
     "rcl", "rcutils", "rmw", "rosidl_runtime_c", "rosidl_typesupport_interface",
     "rosidl_dynamic_typesupport", "rcl_yaml_param_parser", "type_description_interfaces",
-    "service_msgs", "builtin_interfaces", "std_msgs", "geometry_msgs", "cdpr_msgs",
+    "service_msgs", "builtin_interfaces", "std_msgs", "geometry_msgs", "sensor_msgs", "cdpr_msgs",
 ]  # fmt: skip
 _RT_IO_LIBS = [
     "rcl", "rcutils", "rosidl_runtime_c", "cdpr_msgs__rosidl_generator_c",
-    "std_msgs__rosidl_generator_c",
+    "std_msgs__rosidl_generator_c", "sensor_msgs__rosidl_generator_c",
 ]  # fmt: skip
 
 

@@ -105,9 +105,10 @@ class JointMap:
         self._cache: dict[tuple[str, ...], NDArray[np.intp] | str] = {}
         a, m = self.arrays, len(self.names)
         self._raw = np.zeros((3, m))  # positions, velocities, efforts in cable order
-        # the MAX_* bounds in joint units (|l_0| counted against the length bound)
+        # the MAX_* bounds of |q|, |q_dot|, |e| per cable in joint units (|l_0| counted
+        # against the length bound): (3, m)
         with np.errstate(divide="ignore"):
-            self._raw_bound = np.vstack([
+            self.raw_bound = np.vstack([
                 (MAX_LENGTH - np.abs(a.l0)) / np.abs(a.gain),
                 np.full(m, MAX_LENGTH_RATE) / np.abs(a.gain),
                 np.full(m, MAX_TENSION) / np.abs(a.tension_gain),
@@ -125,6 +126,29 @@ class JointMap:
         if isinstance(hit, str):
             raise InputError(hit)
         return hit
+
+    def name_error(self, names: tuple[str, ...]) -> str:
+        """Why these joint names do not map to the cables ("" when they do)."""
+        hit = self._order(names)
+        return hit if isinstance(hit, str) else ""
+
+    @staticmethod
+    def size_error(k: int, n_position: int, n_velocity: int, n_effort: int) -> str:
+        """The reason for arrays whose sizes differ from the names'."""
+        return (
+            f"{k} joint names but {n_position} positions, {n_velocity} velocities, "
+            f"{n_effort} efforts"
+        )
+
+    @staticmethod
+    def value_error(finite: bool) -> str:
+        """The reason for NaN/Inf (finite False) or values beyond the MAX_* bounds."""
+        if not finite:
+            return "joint state contains NaN or Inf"
+        return (
+            f"joint state out of bounds (|length| <= {MAX_LENGTH:g} m, |rate| <= "
+            f"{MAX_LENGTH_RATE:g} m/s, |tension| <= {MAX_TENSION:g} N)"
+        )
 
     def _order(self, names: tuple[str, ...]) -> NDArray[np.intp] | str:
         seen = [n for n in names if n in self._index]
@@ -157,21 +181,13 @@ class JointMap:
         k = len(names)
         pos, vel, eff = (np.asarray(a, dtype=float) for a in (position, velocity, effort))
         if pos.shape != (k,) or vel.shape != (k,) or eff.shape != (k,):
-            raise InputError(
-                f"{k} joint names but {pos.size} positions, {vel.size} velocities, "
-                f"{eff.size} efforts"
-            )
+            raise InputError(self.size_error(k, pos.size, vel.size, eff.size))
         a = self.arrays
         raw = self._raw
         raw[0], raw[1], raw[2] = pos[perm], vel[perm], eff[perm]
         # one test for NaN, Inf and absurd values (NaN compares False); the reason after
-        if not (np.abs(raw) <= self._raw_bound).all():
-            if not np.isfinite(raw).all():
-                raise InputError("joint state contains NaN or Inf")
-            raise InputError(
-                f"joint state out of bounds (|length| <= {MAX_LENGTH:g} m, |rate| <= "
-                f"{MAX_LENGTH_RATE:g} m/s, |tension| <= {MAX_TENSION:g} N)"
-            )
+        if not (np.abs(raw) <= self.raw_bound).all():
+            raise InputError(self.value_error(bool(np.isfinite(raw).all())))
         rho = a.l0 + a.gain * raw[0]
         return rho, a.gain * raw[1], a.tension_gain * raw[2]
 

@@ -267,6 +267,12 @@ class ForceNode(Node):
         self._set_freshness(self.rt_params.stale_timeout)
         self._io.expect_frame(self._expected_frame)
         self._io.count_ahead(_FUTURE_S)
+        if self._joint_mode:
+            a = self._joints.arrays
+            self._io.set_joints(
+                a.names, a.gain, a.l0, a.tension_gain, self._joints.raw_bound, self.pub_pose,
+                self.robot.base_frame,
+            )  # fmt: skip
         return "compiled" + (" (publisher thread)" if threaded else "")
 
     def _set_freshness(self, stale_timeout: float) -> None:
@@ -424,6 +430,7 @@ class ForceNode(Node):
             PoseEstimate, topics.POSE_ESTIMATE.name, topics.POSE_ESTIMATE.qos
         )
         self._pose_msg = PoseEstimate()
+        self._status_bytes: dict[str, bytes] = {}  # PoseEstimate.status for the C publish
         self._pose_msg.header.frame_id = robot.base_frame
         self._fk_failures = 0  # joint states whose pose was not used, in total
         self._window_fk_failures = 0
@@ -431,31 +438,63 @@ class ForceNode(Node):
         self._detections: list[str] = []  # evidence of the breaks detected (diagnostics)
 
     def _on_joint_state(self, msg: JointState, info: dict | None = None) -> None:
-        """One joint state taken by the loop: check and decode it, judge its freshness as a
-        platform state's, estimate the pose, feed the detector, publish the PoseEstimate
-        and keep it as the latest state (x None: the pose is not usable, the tick holds).
+        """One joint state taken by rclpy: check and decode it (JointMap), then use it.
 
         # called from the 2 kHz tick
         """
-        stamp_ns = msg.header.stamp.sec * 1_000_000_000 + msg.header.stamp.nanosec
         try:
             rho, rate, tension = self._joints.decode(
                 tuple(msg.name), msg.position, msg.velocity, msg.effort
             )
         except CdprError as err:
-            self._stats.bad_joint_states += 1
-            self._warn(
-                f"dropped joint state: {err} ({self._stats.bad_joint_states} so far)",
-                f"joint state: {str(err)[:40]}",
-            )
+            self._drop_joint_state(str(err))
             return
+        stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
+        self._use_joint_state(stamp, rho, rate, tension, info)
+
+    def _take_joint_states(self, io: RtIo) -> None:
+        """Take the waiting joint states in C (rt_io.c decodes them as JointMap.decode
+        does, one message per call: each one feeds the detector), then use each.
+
+        # called from the 2 kHz tick
+        """
+        while (j := io.take_joint()) is not None:
+            if j.error:
+                self._drop_joint_state(io.joint_rejection(self._joints))
+                continue
+            info = {"source_timestamp": j.source_ns, "received_timestamp": j.received_ns}
+            self._use_joint_state((j.stamp_sec, j.stamp_nanosec), *io.joint_arrays(), info)
+
+    def _drop_joint_state(self, why: str) -> None:
+        # called from the 2 kHz tick
+        self._stats.bad_joint_states += 1
+        self._warn(
+            f"dropped joint state: {why} ({self._stats.bad_joint_states} so far)",
+            f"joint state: {why[:40]}",
+        )
+
+    def _use_joint_state(
+        self,
+        stamp: tuple[int, int],
+        rho: np.ndarray,
+        rate: np.ndarray,
+        tension: np.ndarray,
+        info: dict | None,
+    ) -> None:
+        """One decoded joint state (cable lengths [m], rates [m/s], tensions [N]): judge
+        its freshness as a platform state's, estimate the pose, feed the detector, queue
+        the PoseEstimate and keep it as the latest state (x None: the pose is not usable,
+        the tick holds).
+
+        # called from the 2 kHz tick
+        """
+        stamp_ns = stamp[0] * 1_000_000_000 + stamp[1]
         ahead = stamp_ns - time.time_ns() > _FUTURE_S * 1e9
         self._note_stamps(int(stamp_ns == 0), int(ahead))
         fresh = self._admit(stamp_ns, ahead, info)
         if fresh is None:
             return
         est = self._estimator.update(rho, rate, self._fk_intact)
-        stamp = (msg.header.stamp.sec, msg.header.stamp.nanosec)
         if not est.ok:
             self._fk_failures += 1
             self._window_fk_failures += 1
@@ -508,18 +547,33 @@ class ForceNode(Node):
 
     def _publish_pose(self, est, tension, stamp: tuple[int, int]) -> None:
         # called from the 2 kHz tick
-        msg, fk = self._pose_msg, est.fk
-        msg.header.stamp.sec, msg.header.stamp.nanosec = stamp
-        finite = np.isfinite(fk.x).all()
-        msg.pose = array.array("d", (fk.x if finite else np.zeros_like(fk.x)).tobytes())
+        fk = est.fk
+        x = fk.x if np.isfinite(fk.x).all() else np.zeros_like(fk.x)
         xd = est.x_dot if est.x_dot is not None else np.zeros_like(fk.x)
-        msg.velocity = array.array("d", xd.tobytes())
         used = fk.residual[est.used]
-        rms = float(np.sqrt(np.mean(used**2))) if used.size else 0.0
-        msg.residual_norm = rms if math.isfinite(rms) else -1.0
-        msg.condition = float(fk.cond) if math.isfinite(fk.cond) else -1.0
+        rms = math.sqrt(float(np.dot(used, used)) / used.size) if used.size else 0.0
+        rms = rms if math.isfinite(rms) else -1.0
+        cond = float(fk.cond) if math.isfinite(fk.cond) else -1.0
+        iterations = min(int(fk.iterations), 65535)
+        if self._io is not None:  # C message, published behind the setpoints
+            status = self._status_bytes.get(est.status)
+            if status is None:
+                if len(self._status_bytes) > 64:
+                    self._status_bytes.clear()
+                status = self._status_bytes[est.status] = est.status.encode()
+            self._io.publish_pose(
+                stamp, x, xd, est.used, tension, rms, cond, bool(est.ok), iterations,
+                bool(est.cold), status,
+            )  # fmt: skip
+            return
+        msg = self._pose_msg
+        msg.header.stamp.sec, msg.header.stamp.nanosec = stamp
+        msg.pose = array.array("d", x.tobytes())
+        msg.velocity = array.array("d", xd.tobytes())
+        msg.residual_norm = rms
+        msg.condition = cond
         msg.converged = bool(est.ok)
-        msg.iterations = min(int(fk.iterations), 65535)
+        msg.iterations = iterations
         msg.cold_start = bool(est.cold)
         msg.cable_used = est.used.tolist()
         msg.tension = array.array("d", tension.tobytes())
@@ -791,6 +845,8 @@ class ForceNode(Node):
         if self._joint_mode:
             if self._io is not None:
                 self._io.drain()  # taken now: no wake-up for these
+                self._take_joint_states(self._io)
+                return
             handle = self._joint_sub
             with handle:
                 while (taken := handle.take_message(JointState, False)) is not None:

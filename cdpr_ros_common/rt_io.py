@@ -37,6 +37,8 @@ __all__ = [
 
 MAX_CABLES = 64  # csrc/rt_io.c CDPR_IO_MAX_CABLES
 MAX_FRAME = 255  # csrc/rt_io.c CDPR_IO_FRAME - 1: longest expected or reported frame_id
+MAX_JOINT = 127  # csrc/rt_io.c CDPR_IO_JOINT - 1: longest winch joint name
+_NAMES = 1024  # csrc/rt_io.c CDPR_IO_NAMES
 _MAX_POSE = 6
 
 _i32, _u32, _i64 = ctypes.c_int32, ctypes.c_uint32, ctypes.c_int64
@@ -140,6 +142,50 @@ class _Platform(ctypes.Structure):
     ]
 
 
+class _Joints(ctypes.Structure):
+    """csrc/rt_io.c cdpr_joints_t (same field order and types)."""
+
+    _fields_ = [
+        ("rho", _d * MAX_CABLES),
+        ("rate", _d * MAX_CABLES),
+        ("tension", _d * MAX_CABLES),
+        ("stamp_ns", _i64),
+        ("source_ns", _i64),
+        ("received_ns", _i64),
+        ("stamp_sec", _i32),
+        ("stamp_nanosec", _u32),
+        ("taken", _i32),
+        ("error", _i32),
+        ("n_names", _i32),
+        ("n_position", _i32),
+        ("n_velocity", _i32),
+        ("n_effort", _i32),
+        ("names", ctypes.c_char * _NAMES),
+    ]
+
+
+class _Pose(ctypes.Structure):
+    """csrc/rt_io.c cdpr_pose_t (same field order and types)."""
+
+    _fields_ = [
+        ("pose", _vp),
+        ("velocity", _vp),
+        ("used", _vp),
+        ("tension", _vp),
+        ("status", ctypes.c_char_p),
+        ("stamp_sec", _i32),
+        ("stamp_nanosec", _u32),
+        ("residual_norm", _d),
+        ("condition", _d),
+        ("iterations", ctypes.c_uint16),
+        ("converged", ctypes.c_uint8),
+        ("cold_start", ctypes.c_uint8),
+    ]
+
+
+# csrc/rt_io.c CDPR_IO_JOINT_*
+JOINT_OK, JOINT_NAMES, JOINT_SIZES, JOINT_NOT_FINITE, JOINT_BOUNDS = range(5)
+
 _lib: ctypes.CDLL | None = None
 _fast: ctypes.PyDLL | None = None  # the calls that never block, holding the GIL
 _why = ""
@@ -186,15 +232,25 @@ def load() -> tuple[ctypes.CDLL | None, str]:
     lib.cdpr_io_publish_state.restype = _i32
     lib.cdpr_io_stop.argtypes = [_vp]
     lib.cdpr_io_stop.restype = None
+    lib.cdpr_io_set_joints.argtypes = [_vp, ctypes.POINTER(ctypes.c_char_p), _vp, _vp, _vp, _vp]
+    lib.cdpr_io_set_joints.restype = _i32
+    lib.cdpr_io_set_pose_frame_id.argtypes = [_vp, ctypes.c_char_p]
+    lib.cdpr_io_set_pose_frame_id.restype = _i32
+    lib.cdpr_io_take_joint.argtypes = [_vp, _vp, _vp]
+    lib.cdpr_io_take_joint.restype = _i32
+    lib.cdpr_io_publish_pose.argtypes = [_vp, _vp, _vp]
+    lib.cdpr_io_publish_pose.restype = _i32
     lib.cdpr_io_take_max_publish_ns.argtypes = [_vp]
     lib.cdpr_io_take_max_publish_ns.restype = _i64
-    for name in ("cdpr_io_dropped", "cdpr_io_queued"):
+    for name in ("cdpr_io_dropped", "cdpr_io_queued", "cdpr_io_poses_dropped"):
         getattr(lib, name).argtypes = [_vp]
         getattr(lib, name).restype = ctypes.c_uint64
     # Per cycle, never blocking: the takes, a publish into the publisher thread's ring.
     # The waits, the DDS writes and the thread's join release the GIL (lib).
     fast = keeping_the_gil(lib)
-    for name in ("cdpr_io_take_states", "cdpr_io_take_setpoints", "cdpr_io_publish"):
+    per_cycle = ("cdpr_io_take_states", "cdpr_io_take_setpoints", "cdpr_io_publish",
+                 "cdpr_io_take_joint", "cdpr_io_publish_pose")  # fmt: skip
+    for name in per_cycle:
         getattr(fast, name).argtypes = getattr(lib, name).argtypes
         getattr(fast, name).restype = getattr(lib, name).restype
     fast.cdpr_io_woke_ns.argtypes, fast.cdpr_io_woke_ns.restype = [_vp], _i64
@@ -330,8 +386,10 @@ class RtIo(_Io):
         ``cdpr_core.robot.effort_from_tension``): the effort array carries
         effort_gain * forces; None: the forces [N] themselves.
 
-    With state_source joint_states ``state_sub`` is the JointState subscription: it is
-    only watched (:meth:`wait_state`) and drained (:meth:`drain`), never taken here.
+    With state_source joint_states ``state_sub`` is the JointState subscription: after
+    :meth:`set_joints` the loop takes it one message at a time (:meth:`take_joint`) and
+    publishes its PoseEstimates through :meth:`publish_pose` (behind the setpoints, in
+    the publisher thread when there is one).
     """
 
     def __init__(
@@ -366,6 +424,19 @@ class RtIo(_Io):
             self._sp.effort = self.effort.ctypes.data
         self._sp_ref = ctypes.byref(self._sp)
         self._names: dict[str, bytes] = {}
+        self.joints = _Joints()
+        self._joints_ref = ctypes.byref(self.joints)
+        m = robot.m
+        self._rho = np.ctypeslib.as_array(self.joints.rho)[:m]
+        self._rate = np.ctypeslib.as_array(self.joints.rate)[:m]
+        self._tension = np.ctypeslib.as_array(self.joints.tension)[:m]
+        self._pose_pub: int | None = None
+        # the buffers the C PoseEstimate points into
+        self._pose_x, self._pose_xd = np.zeros(robot.pose_size), np.zeros(robot.pose_size)
+        self._pose_used, self._pose_f = np.zeros(m, dtype=np.uint8), np.zeros(m)
+        self._pose = _Pose(*(a.ctypes.data for a in (self._pose_x, self._pose_xd)))
+        self._pose.used, self._pose.tension = self._pose_used.ctypes.data, self._pose_f.ctypes.data
+        self._pose_ref = ctypes.byref(self._pose)
         self._expected = ""
         self.set_freshness(0.05, 0.0)
         self.accept_any_stamp()
@@ -395,6 +466,107 @@ class RtIo(_Io):
         """Let the next valid state in whatever its stamp (a restarted publisher whose
         stamps went back: called once the kept state has gone stale by arrival)."""
         self.state.newest_ns = -(2**63)
+
+    def set_joints(
+        self,
+        names: tuple[str, ...],
+        gain: NDArray[np.float64],
+        l0: NDArray[np.float64],
+        tension_gain: NDArray[np.float64],
+        bound: NDArray[np.float64],
+        pose_pub: Any,
+        pose_frame: str = "base",
+    ) -> None:
+        """The winch joints in cable order and their maps (cell_estimator.WinchArrays:
+        g [m/rad], l_0 [m], k_f; ``bound`` (3, m): the plausibility bounds of |q|, |q_dot|,
+        |e|), the rclpy PoseEstimate publisher (it must outlive this object) and the
+        PoseEstimates' header.frame_id."""
+        m = self._robot.m
+        if len(names) != m or any(len(n.encode()) > MAX_JOINT for n in names):
+            raise ValueError(f"need {m} joint names of at most {MAX_JOINT} bytes")
+        arrays = [np.ascontiguousarray(a, dtype=float).reshape(m) for a in (gain, l0, tension_gain)]
+        flat = np.ascontiguousarray(bound, dtype=float).reshape(3 * m)
+        raw = (ctypes.c_char_p * m)(*(n.encode() for n in names))
+        ok = self._lib.cdpr_io_set_joints(self._io, raw, *(a.ctypes.data for a in arrays),
+                                          flat.ctypes.data)  # fmt: skip
+        if not ok:
+            raise ValueError("cdpr_io_set_joints refused the joint names")
+        if not self._lib.cdpr_io_set_pose_frame_id(self._io, pose_frame.encode()):
+            raise MemoryError("cdpr_io_set_pose_frame_id failed")
+        self._pose_pub = pose_pub.handle.pointer
+
+    def take_joint(self) -> _Joints | None:
+        """Take one waiting JointState: None when none waits, else ``joints`` (its
+        ``error``: JOINT_OK, or why it is not usable; :meth:`joint_arrays` for the values).
+        Raises RtIoError when rcl fails.
+
+        # called from the 2 kHz tick
+        """
+        code = self._fast.cdpr_io_take_joint(self._io, self._sub, self._joints_ref)
+        if code:
+            raise self._fail(code, "take JointState")
+        return self.joints if self.joints.taken else None
+
+    def joint_arrays(self) -> tuple[NDArray[np.float64], NDArray[np.float64], NDArray[np.float64]]:
+        """Copies of the last taken joint state's (rho [m], rho_dot [m/s], f [N]), in cable
+        order.
+
+        # called from the 2 kHz tick
+        """
+        return self._rho.copy(), self._rate.copy(), self._tension.copy()
+
+    def joint_names(self) -> tuple[str, ...]:
+        """The names of the last rejected joint state (cut at 1 KiB)."""
+        text = self.joints.names.decode(errors="replace")
+        return tuple(text.split("\n")) if self.joints.n_names else ()
+
+    def joint_rejection(self, joint_map: Any) -> str:
+        """Why the last taken joint state was rejected, in the words of
+        ``joint_map.decode`` (a cdpr_core.cell_estimator.JointMap of the same robot)."""
+        j = self.joints
+        if j.error == JOINT_NAMES:
+            return joint_map.name_error(self.joint_names()) or "joint names do not match"
+        if j.error == JOINT_SIZES:
+            return joint_map.size_error(j.n_names, j.n_position, j.n_velocity, j.n_effort)
+        return joint_map.value_error(j.error != JOINT_NOT_FINITE)
+
+    def publish_pose(
+        self,
+        stamp: tuple[int, int],
+        pose: NDArray[np.float64],
+        velocity: NDArray[np.float64],
+        used: NDArray[np.bool_],
+        tension: NDArray[np.float64],
+        residual_norm: float,
+        condition: float,
+        converged: bool,
+        iterations: int,
+        cold_start: bool,
+        status: bytes,
+    ) -> None:
+        """Publish one PoseEstimate (the fields node._publish_pose fills; ``status``
+        encoded).
+
+        # called from the 2 kHz tick
+        """
+        p = self._pose
+        p.stamp_sec, p.stamp_nanosec = stamp
+        self._pose_x[:] = pose
+        self._pose_xd[:] = velocity
+        self._pose_used[:] = used
+        self._pose_f[:] = tension
+        p.residual_norm, p.condition = residual_norm, condition
+        p.converged, p.iterations, p.cold_start = converged, iterations, cold_start
+        p.status = status
+        lib = self._fast if self._threaded else self._lib
+        code = lib.cdpr_io_publish_pose(self._io, self._pose_pub, self._pose_ref)
+        if code:
+            raise self._fail(code, "publish PoseEstimate")
+
+    @property
+    def poses_dropped(self) -> int:
+        """PoseEstimates the publisher thread's full pose ring had to drop."""
+        return int(self._lib.cdpr_io_poses_dropped(self._io)) if self._io else 0
 
     watch_states = _Io.watch
     wait_state = _Io.wait

@@ -186,8 +186,9 @@ def test_pose_setpoints_and_efforts_follow_the_joint_state(ros_domain, tmp_path,
     assert not np.allclose(tau, want)  # drum torques, not forces
 
 
-def test_bad_joint_states_are_dropped_with_a_warning(ros_domain, tmp_path):
-    force = _start(ros_domain, tmp_path)
+@pytest.mark.parametrize("io", _paths())
+def test_bad_joint_states_are_dropped_with_a_warning(ros_domain, tmp_path, io):
+    force = _start(ros_domain, tmp_path / io, f"rt_io:={io}")
     probe = Probe()
     names = [w.joint for w in ROBOT.winches]
     bad = []

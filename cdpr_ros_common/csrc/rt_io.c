@@ -28,6 +28,7 @@
 #include <string.h>
 
 #include "cdpr_msgs/msg/platform_state.h"
+#include "cdpr_msgs/msg/pose_estimate.h"
 #include "cdpr_msgs/msg/winch_setpoint.h"
 #include "rcl/error_handling.h"
 #include "rcl/publisher.h"
@@ -35,6 +36,7 @@
 #include "rcutils/error_handling.h"
 #include "rosidl_runtime_c/primitives_sequence_functions.h"
 #include "rosidl_runtime_c/string_functions.h"
+#include "sensor_msgs/msg/joint_state.h"
 #include "std_msgs/msg/float64_multi_array.h"
 #include "std_msgs/msg/multi_array_dimension.h"
 
@@ -45,6 +47,11 @@
 #define CDPR_IO_RING 1024
 #define CDPR_IO_NAME 32
 #define CDPR_IO_FRAME 256 /* expected and reported header.frame_id, NUL included */
+#define CDPR_IO_JOINT 128 /* a winch joint name, NUL included */
+#define CDPR_IO_NAMES 1024 /* the names of a rejected JointState, '\n'-joined (cut) */
+/* PoseEstimates in flight to the publisher thread (one per joint state: 128 ms at 1 kHz) */
+#define CDPR_IO_POSE_RING 128
+#define CDPR_IO_STATUS 128 /* PoseEstimate.status, NUL included (cut) */
 
 /* Codes of cdpr_state_t.error: why the last rejected state was rejected. */
 enum {
@@ -135,6 +142,58 @@ typedef struct {
 
 enum { CDPR_IO_COMMAND_SIZE = 1, CDPR_IO_COMMAND_NOT_FINITE = 2 };
 
+/* Codes of cdpr_joints_t.error (the reasons of cell_estimator.JointMap.decode). */
+enum {
+  CDPR_IO_JOINT_OK = 0,
+  CDPR_IO_JOINT_NAMES = 1,      /* unknown, missing or repeated joint names */
+  CDPR_IO_JOINT_SIZES = 2,      /* position/velocity/effort sizes differ from the names' */
+  CDPR_IO_JOINT_NOT_FINITE = 3, /* NaN or Inf in a winch joint's values */
+  CDPR_IO_JOINT_BOUNDS = 4,     /* beyond the plausibility bounds (JointMap._raw_bound) */
+};
+
+/* One JointState taken by the force node (state_source joint_states), its winch joints
+ * in cable order and in cable units: rho = l_0 + g q [m], rho_dot = g q_dot [m/s],
+ * f = k_f e [N] (cell_estimator.WinchArrays). */
+typedef struct {
+  double rho[CDPR_IO_MAX_CABLES];
+  double rate[CDPR_IO_MAX_CABLES];
+  double tension[CDPR_IO_MAX_CABLES];
+  int64_t stamp_ns;    /* header.stamp [ns since epoch] */
+  int64_t source_ns;   /* DDS source timestamp [ns since epoch] */
+  int64_t received_ns; /* DDS receive timestamp [ns since epoch] */
+  int32_t stamp_sec;
+  uint32_t stamp_nanosec;
+  int32_t taken; /* 1: a message was taken by the last call (valid when error is 0) */
+  int32_t error; /* CDPR_IO_JOINT_* */
+  int32_t n_names, n_position, n_velocity, n_effort; /* sizes of a rejected message */
+  char names[CDPR_IO_NAMES];                         /* its names (NAMES only) */
+} cdpr_joints_t;
+
+/* One PoseEstimate as the loop hands it over (cdpr_force_node.node._publish_pose). */
+typedef struct {
+  const double *pose;     /* pose_size [m, rad] */
+  const double *velocity; /* pose_size [m/s, rad/s] */
+  const uint8_t *used;    /* m */
+  const double *tension;  /* m [N] */
+  const char *status;
+  int32_t stamp_sec;
+  uint32_t stamp_nanosec;
+  double residual_norm; /* [m]; -1: not finite */
+  double condition;     /* [-]; -1: not finite */
+  uint16_t iterations;
+  uint8_t converged;
+  uint8_t cold_start;
+} cdpr_pose_t;
+
+typedef struct {
+  double pose[CDPR_IO_MAX_POSE], velocity[CDPR_IO_MAX_POSE];
+  double tension[CDPR_IO_MAX_CABLES];
+  uint8_t used[CDPR_IO_MAX_CABLES];
+  char status[CDPR_IO_STATUS];
+  cdpr_pose_t head; /* its pointers point into this slot */
+  const rcl_publisher_t *pub;
+} pose_slot_t;
+
 /* A platform state as the simulator computed it (cdpr_sim_node.node.fill_state_msg). */
 typedef struct {
   double r[3], q[4], v[3], omega[3], a[3], omega_dot[3]; /* SI, quaternion (x, y, z, w) */
@@ -164,7 +223,18 @@ typedef struct {
   cdpr_msgs__msg__WinchSetpoint setpoint;  /* published (force node) */
   cdpr_msgs__msg__WinchSetpoint command;   /* taken (simulator) */
   std_msgs__msg__Float64MultiArray effort;
+  sensor_msgs__msg__JointState joints;   /* taken (force node, joint_states) */
+  cdpr_msgs__msg__PoseEstimate pose_out; /* published (force node, joint_states) */
   int32_t dof, pose_size, m, n;
+  /* the winch joints (cdpr_io_set_joints): names, per-cable maps and bounds, and the
+   * message order of the last name list seen (cached: the same list every message) */
+  int32_t joints_set;
+  char joint_names[CDPR_IO_MAX_CABLES][CDPR_IO_JOINT];
+  double joint_gain[CDPR_IO_MAX_CABLES], joint_l0[CDPR_IO_MAX_CABLES];
+  double joint_tension_gain[CDPR_IO_MAX_CABLES], joint_bound[3][CDPR_IO_MAX_CABLES];
+  int32_t cached_k; /* names of the cached list (0: none) */
+  char cached_names[CDPR_IO_MAX_CABLES][CDPR_IO_JOINT];
+  int32_t perm[CDPR_IO_MAX_CABLES]; /* message entry perm[i] is cable i */
   char error[1024]; /* the rcl error of the last failed call */
   /* publisher thread */
   int threaded;
@@ -176,6 +246,8 @@ typedef struct {
   atomic_ullong dropped;
   atomic_llong max_publish_ns; /* longest rcl_publish pair since the last read */
   slot_t ring[CDPR_IO_RING];
+  atomic_ullong pose_head, pose_tail, pose_dropped;
+  pose_slot_t pose_ring[CDPR_IO_POSE_RING];
   /* state arrivals, posted by the middleware's listener thread (a semaphore: no lock
    * that a preempted listener could hold while the loop waits for it) */
   sem_t arrival;
@@ -188,6 +260,8 @@ typedef struct {
 
 static int32_t publish_now(cdpr_io_t *io, const rcl_publisher_t *setpoint_pub,
                            const rcl_publisher_t *effort_pub, const cdpr_setpoint_t *in);
+static int32_t publish_pose_now(cdpr_io_t *io, const rcl_publisher_t *pub,
+                                const cdpr_pose_t *in);
 
 static int64_t now_ns(void) {
   struct timespec t;
@@ -203,7 +277,15 @@ static void *publisher_main(void *arg) {
     }
     unsigned long long tail = atomic_load_explicit(&io->tail, memory_order_relaxed);
     unsigned long long head = atomic_load_explicit(&io->head, memory_order_acquire);
-    if (tail == head) {
+    if (tail == head) { /* one post per item: a wake with no setpoint is for a pose */
+      unsigned long long pt = atomic_load_explicit(&io->pose_tail, memory_order_relaxed);
+      if (pt != atomic_load_explicit(&io->pose_head, memory_order_acquire)) {
+        pose_slot_t *p = &io->pose_ring[pt % CDPR_IO_POSE_RING];
+        int32_t ret = publish_pose_now(io, p->pub, &p->head);
+        if (ret != 0 && atomic_load(&io->thread_error) == 0) atomic_store(&io->thread_error, ret);
+        atomic_store_explicit(&io->pose_tail, pt + 1, memory_order_release);
+        continue;
+      }
       if (atomic_load(&io->stop)) return NULL;
       continue;
     }
@@ -249,7 +331,14 @@ cdpr_io_t *cdpr_io_create(int32_t dof, int32_t pose_size, int32_t m, int32_t n,
            rosidl_runtime_c__double__Sequence__init(&s->achieved_wrench, (size_t)n) &&
            std_msgs__msg__MultiArrayDimension__Sequence__init(&e->layout.dim, 1) &&
            rosidl_runtime_c__String__assign(&e->layout.dim.data[0].label, "cables") &&
-           rosidl_runtime_c__double__Sequence__init(&e->data, (size_t)m);
+           rosidl_runtime_c__double__Sequence__init(&e->data, (size_t)m) &&
+           sensor_msgs__msg__JointState__init(&io->joints) &&
+           cdpr_msgs__msg__PoseEstimate__init(&io->pose_out) &&
+           rosidl_runtime_c__String__assign(&io->pose_out.header.frame_id, "base") &&
+           rosidl_runtime_c__double__Sequence__init(&io->pose_out.pose, (size_t)pose_size) &&
+           rosidl_runtime_c__double__Sequence__init(&io->pose_out.velocity, (size_t)pose_size) &&
+           rosidl_runtime_c__boolean__Sequence__init(&io->pose_out.cable_used, (size_t)m) &&
+           rosidl_runtime_c__double__Sequence__init(&io->pose_out.tension, (size_t)m);
   if (!ok) {
     cdpr_io_destroy(io);
     return NULL;
@@ -294,6 +383,8 @@ void cdpr_io_stop(cdpr_io_t *io) {
 
 /* Setpoints the ring had no room for, and queued but not yet published. */
 uint64_t cdpr_io_dropped(const cdpr_io_t *io) { return atomic_load(&io->dropped); }
+/* PoseEstimates the pose ring had no room for. */
+uint64_t cdpr_io_poses_dropped(const cdpr_io_t *io) { return atomic_load(&io->pose_dropped); }
 /* The longest publish of the publisher thread since the last call [ns]; resets it. */
 int64_t cdpr_io_take_max_publish_ns(cdpr_io_t *io) { return atomic_exchange(&io->max_publish_ns, 0); }
 
@@ -313,6 +404,8 @@ void cdpr_io_destroy(cdpr_io_t *io) {
   cdpr_msgs__msg__WinchSetpoint__fini(&io->command);
   cdpr_msgs__msg__WinchSetpoint__fini(&io->setpoint);
   std_msgs__msg__Float64MultiArray__fini(&io->effort);
+  sensor_msgs__msg__JointState__fini(&io->joints);
+  cdpr_msgs__msg__PoseEstimate__fini(&io->pose_out);
   free(io);
 }
 
@@ -570,6 +663,175 @@ int32_t cdpr_io_expect_frame(cdpr_io_t *io, const char *frame) {
 int32_t cdpr_io_set_frame_id(cdpr_io_t *io, const char *frame_id) {
   return rosidl_runtime_c__String__assign(&io->setpoint.header.frame_id, frame_id) &&
          rosidl_runtime_c__String__assign(&io->state_out.header.frame_id, frame_id);
+}
+
+/* The header frame of the published PoseEstimates (the robot's base frame); 0 on failure. */
+int32_t cdpr_io_set_pose_frame_id(cdpr_io_t *io, const char *frame_id) {
+  return rosidl_runtime_c__String__assign(&io->pose_out.header.frame_id, frame_id);
+}
+
+/* ---- joint states in, pose estimates out (state_source joint_states) ----------------- */
+
+/* The robot's m winch joints in cable order: names (each < CDPR_IO_JOINT bytes), the
+ * per-cable maps g [m/rad], l_0 [m], k_f [N per effort unit] and the bounds of |q|,
+ * |q_dot|, |e| (bound: 3 x m, row-major). Returns 1, or 0 for a name too long. */
+int32_t cdpr_io_set_joints(cdpr_io_t *io, const char *const *names, const double *gain,
+                           const double *l0, const double *tension_gain, const double *bound) {
+  for (int32_t i = 0; i < io->m; ++i)
+    if (strlen(names[i]) >= CDPR_IO_JOINT) return 0;
+  for (int32_t i = 0; i < io->m; ++i) {
+    snprintf(io->joint_names[i], CDPR_IO_JOINT, "%s", names[i]);
+    io->joint_gain[i] = gain[i], io->joint_l0[i] = l0[i];
+    io->joint_tension_gain[i] = tension_gain[i];
+    for (int r = 0; r < 3; ++r) io->joint_bound[r][i] = bound[r * io->m + i];
+  }
+  io->cached_k = 0;
+  io->joints_set = 1;
+  return 1;
+}
+
+static const char *name_of(const rosidl_runtime_c__String *s) { return s->data ? s->data : ""; }
+
+/* The message order of the robot's joints (io->perm) from the message's names: 0, or
+ * CDPR_IO_JOINT_NAMES for unknown, missing or repeated names. The last list that matched
+ * is cached: a broadcaster sends the same list every time (k string compares). */
+static int32_t match_names(cdpr_io_t *io, const rosidl_runtime_c__String__Sequence *names) {
+  const size_t k = names->size;
+  if (k == (size_t)io->cached_k) {
+    size_t j = 0;
+    while (j < k && strcmp(name_of(&names->data[j]), io->cached_names[j]) == 0) ++j;
+    if (j == k) return CDPR_IO_JOINT_OK;
+  }
+  if (k != (size_t)io->m) return CDPR_IO_JOINT_NAMES; /* each joint once, no other joint */
+  int32_t perm[CDPR_IO_MAX_CABLES];
+  for (int32_t i = 0; i < io->m; ++i) {
+    int32_t found = -1;
+    for (size_t j = 0; j < k; ++j)
+      if (strcmp(name_of(&names->data[j]), io->joint_names[i]) == 0) {
+        if (found >= 0) return CDPR_IO_JOINT_NAMES; /* repeated */
+        found = (int32_t)j;
+      }
+    if (found < 0) return CDPR_IO_JOINT_NAMES; /* missing (then some name is unknown) */
+    perm[i] = found;
+  }
+  /* m names, each robot joint once: no unknown name, and each fits CDPR_IO_JOINT */
+  memcpy(io->perm, perm, sizeof perm);
+  for (size_t j = 0; j < k; ++j)
+    snprintf(io->cached_names[j], CDPR_IO_JOINT, "%s", name_of(&names->data[j]));
+  io->cached_k = (int32_t)k;
+  return CDPR_IO_JOINT_OK;
+}
+
+static int32_t decode_joints(cdpr_io_t *io, const sensor_msgs__msg__JointState *js,
+                             cdpr_joints_t *o) {
+  int32_t err = match_names(io, &js->name);
+  const size_t k = js->name.size;
+  if (!err && (js->position.size != k || js->velocity.size != k || js->effort.size != k))
+    err = CDPR_IO_JOINT_SIZES;
+  if (err) return err;
+  const double *src[3] = {js->position.data, js->velocity.data, js->effort.data};
+  double raw[3][CDPR_IO_MAX_CABLES];
+  int finite = 1, inside = 1;
+  for (int r = 0; r < 3; ++r)
+    for (int32_t i = 0; i < io->m; ++i) {
+      const double v = src[r][io->perm[i]];
+      raw[r][i] = v;
+      finite &= isfinite(v) != 0;
+      inside &= fabs(v) <= io->joint_bound[r][i];
+    }
+  if (!finite) return CDPR_IO_JOINT_NOT_FINITE;
+  if (!inside) return CDPR_IO_JOINT_BOUNDS;
+  for (int32_t i = 0; i < io->m; ++i) {
+    o->rho[i] = io->joint_l0[i] + io->joint_gain[i] * raw[0][i];
+    o->rate[i] = io->joint_gain[i] * raw[1][i];
+    o->tension[i] = io->joint_tension_gain[i] * raw[2][i];
+  }
+  return CDPR_IO_JOINT_OK;
+}
+
+/* Take one waiting JointState (each one feeds the detector: none is skipped). Returns 0
+ * or the rcl code of a failed take; out->taken 0: none was waiting; out->error says
+ * whether the taken one is usable (rho, rate, tension) or why not (sizes, names). */
+int32_t cdpr_io_take_joint(cdpr_io_t *io, const rcl_subscription_t *sub, cdpr_joints_t *out) {
+  out->taken = 0;
+  out->error = CDPR_IO_JOINT_OK;
+  if (!io->joints_set) {
+    snprintf(io->error, sizeof io->error, "cdpr_io_set_joints was not called");
+    return (int32_t)RCL_RET_ERROR;
+  }
+  rmw_message_info_t info = rmw_get_zero_initialized_message_info();
+  rcl_ret_t ret = rcl_take(sub, &io->joints, &info, NULL);
+  if (ret == RCL_RET_SUBSCRIPTION_TAKE_FAILED) return 0;
+  if (ret != RCL_RET_OK) return failed(io, ret);
+  const sensor_msgs__msg__JointState *js = &io->joints;
+  out->taken = 1;
+  out->stamp_sec = js->header.stamp.sec;
+  out->stamp_nanosec = js->header.stamp.nanosec;
+  out->stamp_ns = stamp_of(&js->header.stamp);
+  out->source_ns = info.source_timestamp;
+  out->received_ns = info.received_timestamp;
+  out->error = decode_joints(io, js, out);
+  if (out->error) {
+    out->n_names = (int32_t)js->name.size, out->n_position = (int32_t)js->position.size;
+    out->n_velocity = (int32_t)js->velocity.size, out->n_effort = (int32_t)js->effort.size;
+    size_t at = 0;
+    out->names[0] = '\0';
+    for (size_t j = 0; j < js->name.size && at + 1 < sizeof out->names; ++j) {
+      int w = snprintf(out->names + at, sizeof out->names - at, j ? "\n%s" : "%s",
+                       name_of(&js->name.data[j]));
+      if (w < 0) break;
+      at += (size_t)w;
+    }
+  }
+  return 0;
+}
+
+static int32_t publish_pose_now(cdpr_io_t *io, const rcl_publisher_t *pub,
+                                const cdpr_pose_t *in) {
+  cdpr_msgs__msg__PoseEstimate *p = &io->pose_out;
+  p->header.stamp.sec = in->stamp_sec;
+  p->header.stamp.nanosec = in->stamp_nanosec;
+  memcpy(p->pose.data, in->pose, (size_t)io->pose_size * sizeof(double));
+  memcpy(p->velocity.data, in->velocity, (size_t)io->pose_size * sizeof(double));
+  for (int32_t i = 0; i < io->m; ++i) p->cable_used.data[i] = in->used[i] != 0;
+  memcpy(p->tension.data, in->tension, (size_t)io->m * sizeof(double));
+  p->residual_norm = in->residual_norm;
+  p->condition = in->condition;
+  p->converged = in->converged != 0;
+  p->iterations = in->iterations;
+  p->cold_start = in->cold_start != 0;
+  if (!p->status.data || strcmp(p->status.data, in->status) != 0)
+    if (!rosidl_runtime_c__String__assign(&p->status, in->status))
+      return (int32_t)RCL_RET_BAD_ALLOC;
+  rcl_ret_t ret = rcl_publish(pub, p, NULL);
+  return ret == RCL_RET_OK ? 0 : failed(io, ret);
+}
+
+/* Publish one PoseEstimate, now or (threaded) through the pose ring behind the
+ * setpoints (a full ring drops the newest pose and counts it: the loop never waits). */
+int32_t cdpr_io_publish_pose(cdpr_io_t *io, const rcl_publisher_t *pub, const cdpr_pose_t *in) {
+  if (!io->threaded) return publish_pose_now(io, pub, in);
+  int32_t err = atomic_load(&io->thread_error);
+  if (err != 0) return err;
+  unsigned long long head = atomic_load_explicit(&io->pose_head, memory_order_relaxed);
+  if (head - atomic_load_explicit(&io->pose_tail, memory_order_acquire) >= CDPR_IO_POSE_RING) {
+    atomic_fetch_add(&io->pose_dropped, 1);
+    return 0;
+  }
+  pose_slot_t *s = &io->pose_ring[head % CDPR_IO_POSE_RING];
+  const size_t ps = (size_t)io->pose_size, m = (size_t)io->m;
+  memcpy(s->pose, in->pose, ps * sizeof(double));
+  memcpy(s->velocity, in->velocity, ps * sizeof(double));
+  memcpy(s->used, in->used, m);
+  memcpy(s->tension, in->tension, m * sizeof(double));
+  snprintf(s->status, sizeof s->status, "%s", in->status ? in->status : "");
+  s->head = *in;
+  s->head.pose = s->pose, s->head.velocity = s->velocity, s->head.used = s->used;
+  s->head.tension = s->tension, s->head.status = s->status;
+  s->pub = pub;
+  atomic_store_explicit(&io->pose_head, head + 1, memory_order_release);
+  sem_post(&io->ready);
+  return 0;
 }
 
 /* ---- the simulator's side ------------------------------------------------------------ */
