@@ -102,26 +102,28 @@ class BreakDetector:
         self.residual_max, self.runaway_rate = float(residual_max), float(runaway_rate)
         self.count = np.zeros(self.m, dtype=int)
         self.detected = np.zeros(self.m, dtype=bool)
+        self._counting = False  # some count is > 0
 
     def reset(self) -> None:
         """Forget counts and detections (a repaired robot)."""
         self.count[:] = 0
         self.detected[:] = False
+        self._counting = False
 
     def evidence(
         self, tensions: FloatArray, setpoints: FloatArray, residuals: FloatArray, rates: FloatArray
     ) -> dict[str, NDArray[np.bool_]]:
         """Per-cable evidence masks of one sample (NaN compares False: no evidence)."""
-        with np.errstate(invalid="ignore"):
-            size = np.abs(residuals)
-            length = size > self.residual_max
-            if length.any():  # one wrong length shows in its neighbours' residuals too
-                length &= size == np.nanmax(size)
-            return {
-                "slack": (tensions < self.tension_low) & (setpoints > self.setpoint_high),
-                "length": length,
-                "runaway": np.abs(rates) > self.runaway_rate,
-            }
+        # NaN compares False without a warning (no np.errstate needed: 1-2 us a call)
+        size = np.abs(residuals)
+        length = size > self.residual_max
+        if length.any():  # one wrong length shows in its neighbours' residuals too
+            length &= size == np.nanmax(size)  # some size is a number: no all-NaN warning
+        return {
+            "slack": (tensions < self.tension_low) & (setpoints > self.setpoint_high),
+            "length": length,
+            "runaway": np.abs(rates) > self.runaway_rate,
+        }
 
     def update(
         self,
@@ -141,7 +143,13 @@ class BreakDetector:
         if intact is not None:
             watch &= self._array(intact, "intact").astype(bool)
         kinds = self.evidence(f, fd, e, rate)
-        seen = watch & np.logical_or.reduce(list(kinds.values()))
+        seen = watch & (kinds["slack"] | kinds["length"] | kinds["runaway"])
+        if not seen.any():  # the usual sample: nothing to count, nothing to report
+            if self._counting:
+                self.count[:] = 0
+                self._counting = False
+            return []
+        self._counting = True
         self.count = np.where(seen, self.count + 1, 0)
         new = np.flatnonzero(self.count >= self.debounce)
         self.detected[new] = True

@@ -19,6 +19,7 @@ A cell reports per winch joint its position q [rad], velocity q_dot [rad/s] and 
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import numpy as np
@@ -298,19 +299,18 @@ class SetpointWindow:
     def __init__(self, m: int, window: float, capacity: int = 64) -> None:
         self.window = float(window)
         self._f = np.full((capacity, m), np.nan)
-        self._t = np.full(capacity, np.inf)
-        self._seq = np.full(capacity, -1, dtype=np.int64)  # push order (times may tie)
-        self._k = 0
+        self._t = [math.inf] * capacity  # a list: read one by one, newest first
+        self._nan = np.full(m, np.nan)
+        self._k = 0  # pushes so far; slot k % capacity is the next
 
     def push(self, t: float, forces: FloatArray) -> None:
-        """Record the setpoint published at monotonic time t [s].
+        """Record the setpoint published at monotonic time t [s] (times do not decrease).
 
         # called from the 2 kHz tick
         """
-        i = self._k % self._t.size
+        i = self._k % len(self._t)
         self._f[i] = forces
         self._t[i] = t
-        self._seq[i] = self._k
         self._k += 1
 
     def minimum(self, now: float) -> FloatArray:
@@ -320,13 +320,19 @@ class SetpointWindow:
         # called from the 2 kHz tick
         """
         start = now - self.window
-        before = self._t <= start
-        if not before.any():
-            return np.full(self._f.shape[1], np.nan)
-        recent = (self._t > start) & (self._t <= now)
-        last_before = int(np.argmax(np.where(before, self._seq, -1)))  # pushed in time order
-        recent[last_before] = True
-        return self._f[recent].min(axis=0)
+        cap = len(self._t)
+        rows = []
+        # newest first: the window is a run of the latest pushes (a dozen at 2 kHz), and
+        # the first one at or before its start is the one that applied there
+        for k in range(self._k - 1, max(self._k - cap, 0) - 1, -1):
+            i = k % cap
+            t = self._t[i]
+            if t <= start:
+                rows.append(i)
+                return self._f[rows].min(axis=0)
+            if t <= now:
+                rows.append(i)
+        return self._nan.copy()
 
 
 def detector_residuals(

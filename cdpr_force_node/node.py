@@ -45,6 +45,7 @@ from cdpr_ros_common.config_errors import (
     report,
 )
 from cdpr_ros_common.realtime import (
+    CpuLatencyHold,
     middleware_threads,
     name_thread,
     pin_process,
@@ -152,7 +153,9 @@ class ForceNode(Node):
         self._warned: dict[str, float] = {}  # warning kind -> when it was last logged
         self._expected_frame: str = values["expected_frame_id"]
         self._joint_mode = values["state_source"] == "joint_states"
-        self._poses_due: list[tuple] = []  # (estimate, tension, stamp) taken this cycle
+        # (estimate, tension, rate, stamp) of the joint states taken this cycle, for the
+        # detector and the PoseEstimate after its setpoint
+        self._poses_due: list[tuple] = []
         self._kind = "joint state" if self._joint_mode else "platform state"
         self._newest_ns = -(2**63)  # rclpy path: stamp of the newest state kept
         self._reanchored = False  # in this stale episode, stamps may go back again
@@ -228,6 +231,11 @@ class ForceNode(Node):
             self.get_logger().warn(self.distributor.blend_off_reason)
         if values["cpu_affinity"] and (why := pin_process(values["cpu_affinity"])):
             self.get_logger().warn(f"cpu_affinity: {why}")
+        self._latency_hold = None  # released with the process
+        if values["cpu_latency_limit"] >= 0.0:
+            self._latency_hold = CpuLatencyHold(values["cpu_latency_limit"])
+            if self._latency_hold.why:
+                self.get_logger().warn(f"cpu_latency_limit: {self._latency_hold.why}")
         prio = values["middleware_fifo_priority"]
         if prio > 0 and (why := set_fifo(middleware_threads(), prio)):
             self.get_logger().warn(f"middleware_fifo_priority: {why}")
@@ -496,18 +504,32 @@ class ForceNode(Node):
             return
         est = self._estimator.update(rho, rate, self._fk_intact)
         if not est.ok:
-            self._fk_failures += 1
-            self._window_fk_failures += 1
-            self._fk_reason = est.status
-        self._fk_cond.update(not est.ok, est.status)
-        if self._detector is not None:
-            self._detect(est, tension, rate, stamp)
-        # Published after this cycle's setpoint: an rclpy publish (~50 us) must not stand
-        # between a state and the forces that answer it.
-        self._poses_due.append((est, tension, stamp))
+            self._fk_reason = est.status  # the hold's reason, this cycle
+        # The rest (bookkeeping, detector, PoseEstimate) waits until this cycle's setpoint
+        # is out: it must not stand between a state and the forces that answer it. A
+        # detection then removes the cable from the next cycle on, 0.5 ms later.
+        self._poses_due.append((est, tension, rate, stamp))
         self.latest_state = (est.x, est.x_dot, stamp, fresh[0], (), fresh[1])
 
-    def _detect(self, est, tension, rate, stamp: tuple[int, int]) -> None:
+    def _after_setpoint(self) -> None:
+        """The work of this cycle's joint states that waits until its setpoint is out:
+        the break detector, then the PoseEstimates.
+
+        # called from the 2 kHz tick
+        """
+        while self._poses_due:
+            est, tension, rate, stamp = self._poses_due.pop(0)
+            if not est.ok:
+                self._fk_failures += 1
+                self._window_fk_failures += 1
+            self._fk_cond.update(not est.ok, est.status)
+            if self._detector is not None:
+                # the setpoints the drives were given, before this cycle's joins them
+                setpoints = self._setpoints.minimum(time.monotonic())
+                self._detect(est, tension, rate, stamp, setpoints)
+            self._publish_pose(est, tension, stamp)
+
+    def _detect(self, est, tension, rate, stamp: tuple[int, int], setpoints) -> None:
         """Feed the break detector one joint state; a detection is published as a
         CableBreak (reason "detected", the joint state's stamp), logged with its evidence
         and removes the cable as a break event does.
@@ -515,7 +537,6 @@ class ForceNode(Node):
         # called from the 2 kHz tick
         """
         residuals = detector_residuals(self.robot, est.fk, est.used, self._attribute_above)
-        setpoints = self._setpoints.minimum(time.monotonic())
         found = self._detector.update(tension, setpoints, residuals, rate, self._fk_intact)
         for ev in found:
             what = (
@@ -782,14 +803,14 @@ class ForceNode(Node):
             st.window_unmet += 1
             st.unmet = (res, w, dist)
         compute = time.monotonic() - t0
-        if self._joint_mode:  # what the drives were given, for the break detector
-            self._setpoints.push(t0, res.forces)
         # A hold on a stale state answers no state: stamped 0, so no consumer (the sim's
         # content check, a drive) can take it for an answer to the last state it sent.
         self._publish(res, w, compute, _NO_STATE if stale else state, snap)
         self._account(t0, compute, res.producer)
-        while self._poses_due:
-            self._publish_pose(*self._poses_due.pop(0))
+        if self._joint_mode:
+            if self._poses_due:
+                self._after_setpoint()
+            self._setpoints.push(t0, res.forces)  # what the drives were given, for the detector
 
     def _on_stale_change(self, stale: bool, state: tuple | None, t0: float) -> None:
         """Log the start and end of a stale episode.

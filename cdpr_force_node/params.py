@@ -146,6 +146,12 @@ def _spec():  # built lazily so the maths package does not import rclpy at impor
         S("cpu_affinity", "int_array", None, "CPUs of the node's threads other than the "
           "control loop (middleware, executor, publisher thread); unset: all CPUs",
           read_only=True, check=check_cpus),
+        S("cpu_latency_limit", "double", -1.0, "CPU wake-up latency the node requests "
+          "while it runs (the kernel's PM QoS, /dev/cpu_dma_latency, as cyclictest holds "
+          "it): idle CPUs enter no idle state slower to leave, so a sleeping loop wakes on "
+          "time; 0: idle CPUs poll (costs power, system-wide); < 0: leave the system's "
+          "setting. Needs write access to the device, else a warning", unit="s",
+          low=-1.0, high=1.0, read_only=True),
         S("loop_cpu_affinity", "int_array", None, "CPUs of the control loop thread (inline: "
           "the main thread, which also serves the executor); unset: all CPUs. A core of its "
           "own keeps its caches warm: the cycle took 24 instead of 65 us here",

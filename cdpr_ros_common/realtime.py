@@ -15,8 +15,11 @@ from collections.abc import Sequence
 from typing import Any
 
 __all__ = [
-    "check_cpus", "middleware_threads", "name_thread", "pin_process", "pin_thread", "set_fifo",
+    "CpuLatencyHold", "check_cpus", "middleware_threads", "name_thread", "pin_process",
+    "pin_thread", "set_fifo",
 ]  # fmt: skip
+
+_PM_QOS = "/dev/cpu_dma_latency"  # the kernel's CPU wake-up latency request (PM QoS)
 
 
 def check_cpus(value: Any) -> str | None:
@@ -84,3 +87,39 @@ def set_fifo(tids: Sequence[int], priority: int) -> str | None:
     except (OSError, AttributeError) as err:
         return f"SCHED_FIFO {priority} not allowed ({err}); normal priority"
     return None
+
+
+class CpuLatencyHold:
+    """Hold a CPU wake-up latency limit [s] for as long as this object lives (closed).
+
+    The kernel's PM QoS request (``/dev/cpu_dma_latency``, as cyclictest holds it): no idle
+    state slower to leave than ``limit`` is entered; 0 keeps idle CPUs polling. A sleeping
+    real-time thread then wakes on time: on this VM (cpuidle haltpoll) a thread sleeping to
+    500 us deadlines woke > 250 us late 4-18 % of the time with halted vCPUs and 0.06-0.08 %
+    with the request held (/tmp measurements of 2026-12-21, docs/performance.md). The
+    request is system-wide and costs power while held. ``why`` says why it is not held
+    (no such device, no permission), or is "".
+    """
+
+    def __init__(self, limit: float) -> None:
+        self.fd: int | None = None
+        self.why = ""
+        microseconds = max(0, min(round(limit * 1e6), 2**31 - 1))
+        try:
+            fd = os.open(_PM_QOS, os.O_WRONLY)
+        except OSError as err:
+            self.why = f"{_PM_QOS} not writable ({err.strerror}); idle CPUs may wake late"
+            return
+        try:
+            os.write(fd, microseconds.to_bytes(4, "little", signed=True))
+        except OSError as err:
+            os.close(fd)
+            self.why = f"{_PM_QOS} refused {microseconds} us ({err.strerror})"
+            return
+        self.fd = fd
+
+    def close(self) -> None:
+        """Release the request (the kernel also drops it when the process ends)."""
+        if self.fd is not None:
+            os.close(self.fd)
+            self.fd = None

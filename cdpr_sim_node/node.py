@@ -70,7 +70,7 @@ from cdpr_ros_common.config_errors import (
     init_or_report,
     report,
 )
-from cdpr_ros_common.realtime import name_thread, pin_process
+from cdpr_ros_common.realtime import CpuLatencyHold, name_thread, pin_process
 from cdpr_ros_common.ros_params import ParamSpec
 from cdpr_ros_common.rt_io import SimIo
 from cdpr_ros_common.topics import (
@@ -205,6 +205,11 @@ class SimNode(Node):
         )
         if p.cpu_affinity and (why := pin_process(p.cpu_affinity)):
             self.get_logger().warning(f"cpu_affinity: {why}")
+        self._latency_hold = None
+        if p.cpu_latency_limit >= 0.0:
+            self._latency_hold = CpuLatencyHold(p.cpu_latency_limit)
+            if self._latency_hold.why:
+                self.get_logger().warning(f"cpu_latency_limit: {self._latency_hold.why}")
         self._thread = threading.Thread(target=self._run, name="cdpr_sim_step", daemon=True)
         start = "holding until the first setpoint" if p.hold_until_first_setpoint else "in f_min"
         if self._cell is not None:

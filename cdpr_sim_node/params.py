@@ -221,6 +221,18 @@ PARAMS: tuple[ParamSpec, ...] = (
         check=check_cpus,
     ),
     ParamSpec(
+        "cpu_latency_limit",
+        "double",
+        -1.0,
+        "CPU wake-up latency the node requests while it runs (the kernel's PM QoS, "
+        "/dev/cpu_dma_latency): the stepping thread's sleeps end on time; 0: idle CPUs poll "
+        "(costs power, system-wide); < 0: leave the system's setting [s]",
+        unit="s",
+        low=-1.0,
+        high=1.0,
+        read_only=True,
+    ),
+    ParamSpec(
         "rt_io",
         "string",
         "auto",
@@ -405,6 +417,7 @@ class Params:
     fault_reaction: str
     fifo_priority: int
     cpu_affinity: tuple[int, ...] | None
+    cpu_latency_limit: float
     rt_io: str
     frame_id: str
     goal_pose: tuple[float, ...]

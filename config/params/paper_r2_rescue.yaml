@@ -20,6 +20,8 @@ cdpr_sim_node:
     fifo_priority: 30                # real-time stepping thread: states on time (latency p99 -40 %)
     lockstep_timeout: 0.02           # s: wait for the controller's answer to each state
     cpu_affinity: [0]                # CPU 1 is the force loop's (see cdpr_force_node)
+    cpu_latency_limit: 0.0           # s: idle CPUs poll while the run lasts (PM QoS): a halted
+                                     # vCPU here woke > 250 us late 4-18 % of the time
 
 cdpr_force_node:
   ros__parameters:
@@ -32,6 +34,7 @@ cdpr_force_node:
     busy_wait: true                  # spin before each deadline on that CPU ...
     busy_wait_span: 0.0004           # s: ... 80 % of each period: an arriving state is seen at once
     middleware_fifo_priority: 35     # Fast DDS receive threads: a state wakes the loop on time
+    cpu_latency_limit: 0.0           # s: idle CPUs poll (PM QoS; 6.0 -> 0.2 % late cycles here)
     method: auto                     # puncture, nearest corner outside the WFW
     feasible_method: puncture
     p: 20.0
