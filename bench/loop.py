@@ -14,14 +14,17 @@ deadline (the OS did not run the loop; the C wait only), GIL wait after it and D
 and the sim's pace (simulated time per wall time; 0.89 until the 0.3.2 lockstep fix).
 Goal on 2 cores: >= 1995 Hz, p99 <= 600 us, late <= 0.2 %, latency p99 <= 400 us.
 
---state-source joint_states: the force node in cell mode (state_source joint_states, the
-pose by forward kinematics) fed by bench/joint_publisher.py (1 kHz JointState of a slow
-circle around the goal, no dynamics) instead of the sim; the latency is then the joint
-state's publish -> the setpoint's publish, lost states are gaps in the 1 ms stamp grid and
-the pace is the publisher's.
+--state-source cell: the cell demo's set-up (make demo-cell): the force node on
+/joint_states (forward kinematics, its own break detector), the sim as the ros2_control
+stand-in (interface cell: drives, sensor noise and delay; the break 10 ms into the motion),
+sending it no state and no break. --state-source joint_states: the force node in cell mode
+fed by bench/joint_publisher.py instead (1 kHz JointState of a slow circle around the
+goal, no dynamics, no break). In both the latency is the joint state's publish -> the
+setpoint's publish, lost states are gaps in the 1 ms stamp grid; the pace is the sim's or
+the publisher's.
 
 Run: .venv/bin/python bench/loop.py [--seconds 30] [--repeat 2] [--candidates inline ...]
-     [--keep DIR]  (the bags and node logs stay in DIR) [--state-source joint_states]
+     [--keep DIR]  (the bags and node logs stay in DIR) [--state-source cell]
 """
 
 from __future__ import annotations
@@ -42,6 +45,7 @@ from sensor_msgs.msg import JointState
 from cdpr_msgs.msg import PlatformState, WinchSetpoint
 from cdpr_ros_common import topics
 from cdpr_tools.bag import BagReader
+from cdpr_tools.demo import CELL_FORCE_ARGS, CELL_SIM_ARGS
 from cdpr_tools.procs import ROOT, NodeProcess, free_domain_id, ros_env
 
 PARAMS = ROOT / "config/params/paper_r2_rescue.yaml"
@@ -99,6 +103,8 @@ def run_candidate(
     cell = state_source == "joint_states"
     if cell:
         args += ["-p", "state_source:=joint_states"]
+    elif state_source == "cell":
+        args += CELL_FORCE_ARGS
     # free: the sim and the recorder on every CPU too, the sim at normal priority
     free = params.get("cpu_affinity") == _ALL
     others = ["-p", f"cpu_affinity:={_ALL}", "-p", "fifo_priority:=0"] if free else []
@@ -121,13 +127,15 @@ def run_candidate(
                     p.stop()
         return analyse(bag, topics.JOINT_STATES.name)
     sim_args = [*base, "-p", f"max_duration:={seconds}", *others]
+    if state_source == "cell":
+        sim_args += CELL_SIM_ARGS
     sim = NodeProcess("sim_node", sim_args, domain, logs)
     try:
         sim.wait(seconds + 60.0)
     finally:
         for p in (sim, force, rec):
             p.stop()
-    return analyse(bag)
+    return analyse(bag, topics.JOINT_STATES.name if state_source == "cell" else topics.STATE.name)
 
 
 def analyse(bag: Path, state_topic: str = topics.STATE.name) -> dict[str, float]:
@@ -215,8 +223,10 @@ def main() -> None:
     ap.add_argument("--repeat", type=int, default=1, help="runs per candidate (the spread)")
     ap.add_argument("--keep", type=Path, help="keep the bags and node logs in this directory")
     ap.add_argument(
-        "--state-source", choices=("platform_state", "joint_states"), default="platform_state",
-        help="joint_states: the force node in cell mode, fed by bench/joint_publisher.py",
+        "--state-source", choices=("platform_state", "cell", "joint_states"),
+        default="platform_state",
+        help="cell: the cell demo's set-up (the sim as the ros2_control stand-in); "
+        "joint_states: the force node in cell mode, fed by bench/joint_publisher.py",
     )  # fmt: skip
     args = ap.parse_args()
     print(
