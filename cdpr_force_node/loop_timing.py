@@ -61,6 +61,10 @@ class LoopStats:
         self.window_cycles = 0
         self.max_period = 0.0
         self.compute_sum = 0.0
+        # output_phase: setpoints whose cycle computed longer than the phase (in all, and
+        # since the last report)
+        self.output_overruns = 0
+        self.window_output_overruns = 0
         # The C wait only (compiled I/O, thread loop): how far past its deadline the wait
         # returned (the OS did not run the loop: a preempted vCPU, an interrupt) and how
         # long the loop then waited for the GIL (another thread of this process).

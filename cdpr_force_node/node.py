@@ -152,6 +152,7 @@ class ForceNode(Node):
         self._last_producer = Producer.SAFE_HOLD
         self._warned: dict[str, float] = {}  # warning kind -> when it was last logged
         self._expected_frame: str = values["expected_frame_id"]
+        self._output_phase: float = values["output_phase"]
         self._joint_mode = values["state_source"] == "joint_states"
         # (estimate, tension, rate, stamp) of the joint states taken this cycle, for the
         # detector and the PoseEstimate after its setpoint
@@ -803,6 +804,8 @@ class ForceNode(Node):
             st.window_unmet += 1
             st.unmet = (res, w, dist)
         compute = time.monotonic() - t0
+        if self._output_phase > 0.0:
+            self._hold_output(t0 + self._output_phase)
         # A hold on a stale state answers no state: stamped 0, so no consumer (the sim's
         # content check, a drive) can take it for an answer to the last state it sent.
         self._publish(res, w, compute, _NO_STATE if stale else state, snap)
@@ -811,6 +814,21 @@ class ForceNode(Node):
             if self._poses_due:
                 self._after_setpoint()
             self._setpoints.push(t0, res.forces)  # what the drives were given, for the detector
+
+    def _hold_output(self, due: float) -> None:
+        """output_phase: keep the setpoint until ``due`` (monotonic [s]); one computed
+        later goes out at once and is counted.
+
+        # called from the 2 kHz tick
+        """
+        if time.monotonic() >= due:
+            self._stats.output_overruns += 1
+            self._stats.window_output_overruns += 1
+        elif self._io is not None:
+            self._io.spin_until(due)
+        else:
+            while time.monotonic() < due:
+                pass
 
     def _on_stale_change(self, stale: bool, state: tuple | None, t0: float) -> None:
         """Log the start and end of a stale episode.
@@ -1030,6 +1048,13 @@ class ForceNode(Node):
             self._cell_diagnostics(found, span)
         if rate < 0.95 * target:
             found.append((WARN, f"rate {rate:.0f} Hz < target"))
+        if st.window_output_overruns > 0.01 * max(st.window_cycles, 1):
+            found.append((WARN, (
+                f"{st.window_output_overruns} of {st.window_cycles} setpoints in {span:.1f} s "
+                f"computed longer than output_phase {self._output_phase * 1e6:.0f} us (sent "
+                "late)"
+            )))  # fmt: skip
+        st.window_output_overruns = 0
         if found:
             worst = max(level for level, _ in found)
             status.level = bytes([worst])  # a byte field: DiagnosticStatus.WARN is b"\x01"
@@ -1041,6 +1066,7 @@ class ForceNode(Node):
             KeyValue(key="target_rate_hz", value=f"{target:.1f}"),
             KeyValue(key="cycles", value=str(st.cycles)),
             KeyValue(key="late_cycles", value=str(st.late)),
+            KeyValue(key="output_overruns", value=str(st.output_overruns)),
             KeyValue(key="max_period_s", value=f"{st.max_period:.6f}"),
             KeyValue(key="mean_compute_s", value=f"{mean_compute:.6f}"),
             KeyValue(key="method", value=_METHOD_NAMES[self._last_producer]),

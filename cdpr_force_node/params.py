@@ -170,6 +170,16 @@ def _spec():  # built lazily so the maths package does not import rclpy at impor
           "at once (a sleeping core wakes 40-400 us late here); keep it below ~90 % of the "
           "period: SCHED_FIFO threads above 95 % of a core are throttled for 50 ms each "
           "second (sched_rt_runtime_us)", unit="s", low=0.0, high=0.01, read_only=True),
+        S("output_phase", "double", 0.0, "each setpoint goes out this long after its cycle "
+          "started (the state's arrival or the deadline) instead of as soon as it is "
+          "computed: the computation's jitter (here a new state's cycle takes 50-300 us, a "
+          "repeat 15 us) leaves the setpoint stream, whose period is then the states' and "
+          "the deadlines'. A cycle that computes longer publishes at once and is counted "
+          "(output_overruns, WARN above 1 % of a report's cycles); a state arriving during "
+          "the wait (compiled rt_io with state_trigger) sends the waiting setpoint at once. "
+          "Adds to the state-to-setpoint latency; shorter than the period 1/control_rate. "
+          "0: publish at once",
+          unit="s", low=0.0, high=0.01, read_only=True),
         S("executor", "string", "auto", "rclpy executor for subscriptions and services: "
           "'events' (rclpy.experimental.EventsExecutor: cheaper per callback), 'single' "
           "(SingleThreadedExecutor: next to a loop thread it leaves the GIL alone, where the "
@@ -330,6 +340,19 @@ def check_values(values: dict[str, Any], robot: RobotModel, specs: dict) -> str 
         )
     if reason := _check_cell(values, robot):
         return reason
+    period = 1.0 / values["control_rate"]
+    if values["output_phase"] >= period:
+        return (
+            f"output_phase ({values['output_phase']} s) must be shorter than the period "
+            f"1/control_rate ({period:.6g} s)"
+        )
+    spun = values["output_phase"] + (values["busy_wait_span"] if values["busy_wait"] else 0.0)
+    if values["fifo_priority"] > 0 and spun > 0.9 * period:
+        return (
+            f"busy_wait_span + output_phase ({spun:.6g} s) must stay below 90 % of the period "
+            f"({period:.6g} s): a SCHED_FIFO loop spinning above 95 % of a core is stopped "
+            "for 50 ms each second (sched_rt_runtime_us)"
+        )
     try:
         make_distributor(robot, ForceParams.from_values(values), set())
     except (CdprError, ValueError) as err:

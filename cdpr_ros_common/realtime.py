@@ -10,6 +10,7 @@ fatal (as SCHED_FIFO without rtprio rights).
 from __future__ import annotations
 
 import os
+import sys
 import threading
 from collections.abc import Sequence
 from typing import Any
@@ -101,20 +102,20 @@ class CpuLatencyHold:
     (no such device, no permission), or is "".
     """
 
-    def __init__(self, limit: float) -> None:
+    def __init__(self, limit: float, device: str = _PM_QOS) -> None:
         self.fd: int | None = None
         self.why = ""
-        microseconds = max(0, min(round(limit * 1e6), 2**31 - 1))
+        self.microseconds = max(0, min(round(limit * 1e6), 2**31 - 1))
         try:
-            fd = os.open(_PM_QOS, os.O_WRONLY)
+            fd = os.open(device, os.O_WRONLY)
         except OSError as err:
-            self.why = f"{_PM_QOS} not writable ({err.strerror}); idle CPUs may wake late"
+            self.why = f"{device} not writable ({err.strerror}); idle CPUs may wake late"
             return
-        try:
-            os.write(fd, microseconds.to_bytes(4, "little", signed=True))
+        try:  # the device takes a native 32-bit integer [us]
+            os.write(fd, self.microseconds.to_bytes(4, sys.byteorder, signed=True))
         except OSError as err:
             os.close(fd)
-            self.why = f"{_PM_QOS} refused {microseconds} us ({err.strerror})"
+            self.why = f"{device} refused {self.microseconds} us ({err.strerror})"
             return
         self.fd = fd
 

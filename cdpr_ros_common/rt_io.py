@@ -254,6 +254,8 @@ def load() -> tuple[ctypes.CDLL | None, str]:
         getattr(fast, name).argtypes = getattr(lib, name).argtypes
         getattr(fast, name).restype = getattr(lib, name).restype
     fast.cdpr_io_woke_ns.argtypes, fast.cdpr_io_woke_ns.restype = [_vp], _i64
+    # holding the GIL: a handover to the executor thread would delay the publish after it
+    fast.cdpr_io_spin_until.argtypes, fast.cdpr_io_spin_until.restype = [_vp, _i64], _i32
     fast.cdpr_io_drain_arrivals.argtypes, fast.cdpr_io_drain_arrivals.restype = [_vp], None
     _lib, _fast = lib, fast
     return _lib, ""
@@ -355,6 +357,15 @@ class _Io:
         # called from the 2 kHz tick
         """
         self._fast.cdpr_io_drain_arrivals(self._io)
+
+    def spin_until(self, t: float) -> bool:
+        """Busy-wait in C, holding the GIL, until ``t`` (time.monotonic, s; False) or until
+        a message arrives on the watched subscription (True; it stays counted for the next
+        :meth:`wait`).
+
+        # called from the 2 kHz tick
+        """
+        return bool(self._fast.cdpr_io_spin_until(self._io, int(t * 1e9)))
 
     def woke(self) -> float:
         """When the last :meth:`wait` returned in C, before its caller got the GIL back

@@ -274,6 +274,36 @@ def test_a_break_is_detected_within_the_debounce(ros_domain, tmp_path, io):
     assert after and all(not s.cable_active[k] and s.forces[k] == 0.0 for s in after), poses
 
 
+@pytest.mark.parametrize("io", _paths())
+def test_output_phase_holds_each_setpoint_after_its_cycle_start(ros_domain, tmp_path, io):
+    """output_phase 5 ms at 100 Hz: a setpoint answering a joint state goes out no sooner
+    than 5 ms after that state was stamped (its cycle starts after the arrival, its output
+    5 ms later); the joint states come every 30 ms, so no arrival releases one early."""
+    force = _start(
+        ros_domain, tmp_path / io, f"rt_io:={io}", "loop_mode:=thread", "control_rate:=100.0",
+        "output_phase:=0.005",
+    )  # fmt: skip
+    probe = Probe()
+    sent = []
+    try:
+        probe.wait_ready(force)
+        for _ in range(15):
+            stamp = time.time_ns()
+            probe.pub.publish(joint_state(stamp))
+            sent.append(stamp)
+            probe.spin(0.03)
+        probe.drain(sent[-1])
+    finally:
+        probe.close()
+        force.stop()
+    first: dict[int, int] = {}
+    for s in probe.sp:
+        first.setdefault(_stamp(s.state_stamp), _stamp(s.header.stamp))
+    delays = [first[t] - t for t in sent if t in first]
+    assert len(delays) >= 12, force.log()
+    assert min(delays) >= 5_000_000, (delays, force.log())
+
+
 @pytest.mark.parametrize(
     "params,reason",
     [

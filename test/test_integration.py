@@ -300,12 +300,26 @@ def test_bad_messages_and_parameters_are_answered_and_nodes_keep_running(ros_dom
             p.stop()
 
 
+def _p(*values: str) -> list[str]:
+    return [a for v in values for a in ("-p", v)]
+
+
 @pytest.mark.parametrize(
     ("args", "reason"),
     [
         (["-p", "f_min:=200.0"], "f_min (200.0 N) must be < f_max"),
         (["-p", "robot_file:=no_such_robot"], "cannot read robot file"),
         (["-p", "goal_pose:=[0.5]"], "goal_pose needs 2 entries"),
+        (["-p", "output_phase:=0.0006"], "output_phase (0.0006 s) must be shorter than the"),
+        (
+            _p(
+                "fifo_priority:=40",
+                "busy_wait:=true",
+                "busy_wait_span:=0.0004",
+                "output_phase:=0.0001",
+            ),
+            "busy_wait_span + output_phase (0.0005 s) must stay below 90 % of the period",
+        ),
     ],
 )
 def test_force_node_refuses_a_bad_configuration(ros_domain, tmp_path, args, reason):

@@ -642,6 +642,18 @@ int32_t cdpr_io_wait_arrival(cdpr_io_t *io, int64_t deadline_ns, int64_t spin_ns
   return arrived;
 }
 
+/* Busy-wait until the CLOCK_MONOTONIC time deadline_ns (the force node's output phase: a
+ * setpoint goes out at a fixed time after its cycle's start), or until a message arrives
+ * on the watched subscription: the setpoint waiting then goes out at once and the new
+ * state's cycle starts (its arrival is left counted for the next wait). Returns 1 for an
+ * arrival, 0 at the deadline. */
+int32_t cdpr_io_spin_until(cdpr_io_t *io, int64_t deadline_ns) {
+  int pending = 0;
+  while (now_ns() < deadline_ns)
+    if (io->watched && sem_getvalue(&io->arrival, &pending) == 0 && pending > 0) return 1;
+  return 0;
+}
+
 /* When the last cdpr_io_wait_arrival returned (CLOCK_MONOTONIC ns): the caller's time
  * after its return minus this is what it waited for the GIL. */
 int64_t cdpr_io_woke_ns(const cdpr_io_t *io) { return io->woke_ns; }

@@ -32,7 +32,10 @@ cdpr_force_node:
     loop_cpu_affinity: [1]           # the loop on a CPU of its own (a cell: an isolated core)
     cpu_affinity: [0]                # the node's other threads with the sim and the recorder
     busy_wait: true                  # spin before each deadline on that CPU ...
-    busy_wait_span: 0.0004           # s: ... 80 % of each period: an arriving state is seen at once
+    busy_wait_span: 0.00025          # s: ... half of each period: an arriving state is seen at once
+    output_phase: 0.00015            # s: each setpoint out 150 us after its cycle starts (state
+                                     # arrival or deadline): no compute jitter in the stream
+                                     # (cell mode: period p99 605-632 -> 526-535 us)
     middleware_fifo_priority: 35     # Fast DDS receive threads: a state wakes the loop on time
     cpu_latency_limit: 0.0           # s: idle CPUs poll (PM QoS; 6.0 -> 0.2 % late cycles here)
     method: auto                     # puncture, nearest corner outside the WFW
