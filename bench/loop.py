@@ -24,6 +24,7 @@ setpoint's publish, lost states are gaps in the 1 ms stamp grid; the pace is the
 the publisher's.
 
 Run: .venv/bin/python bench/loop.py [--seconds 30] [--repeat 2] [--candidates inline ...]
+     [--hogs 2]  (CPU-bound processes beside the nodes)
      [--keep DIR]  (the bags and node logs stay in DIR) [--state-source cell]
 """
 
@@ -67,6 +68,8 @@ CANDIDATES: dict[str, dict[str, object]] = {
     "inline/pinned-busy": {**_PINNED, "loop_mode": "inline", "busy_wait": False},
     # the YAML's: thread loop, compiled I/O, state trigger, pinned, busy_wait, output phase
     "thread/pinned": {**_PINNED, "loop_mode": "thread"},
+    "thread/pinned-spin150": {**_PINNED, "loop_mode": "thread", "busy_wait_span": 1.5e-4},
+    "thread/pinned-nospin": {**_PINNED, "loop_mode": "thread", "busy_wait": False},
     # before output_phase (0.4.0): setpoints out as computed, spinning 80 % of the period
     "thread/pinned-asap": {
         **_PINNED, "loop_mode": "thread", "output_phase": 0.0, "busy_wait_span": 4.0e-4,
@@ -232,10 +235,13 @@ def main() -> None:
         help="cell: the cell demo's set-up (the sim as the ros2_control stand-in); "
         "joint_states: the force node in cell mode, fed by bench/joint_publisher.py",
     )  # fmt: skip
+    ap.add_argument("--hogs", type=int, default=0, help="CPU-bound processes beside the nodes "
+                    "(normal priority, any CPU) for the whole run")  # fmt: skip
     args = ap.parse_args()
     print(
-        f"{args.seconds:g} s per candidate; periods from setpoint stamps; latency: sim publish "
-        "-> force publish (wall clock; inline loop only); at the recorder: its receive times"
+        f"{args.seconds:g} s per candidate, {args.hogs} CPU hogs; periods from setpoint stamps; "
+        "latency: state publish -> setpoint publish (wall clock; not filled by the rclpy "
+        "thread/timer loops); at the recorder: its receive times"
     )
     print(
         "| loop | rate Hz | period p50/p99/max us | late % | compute us | latency p50/p99 us "
@@ -243,6 +249,17 @@ def main() -> None:
         "| worst wake-up late / GIL wait / write ms | sim pace |"
     )
     print("|---|---|---|---|---|---|---|---|---|---|")
+    hog = [sys.executable, "-c", "while True: pass"]
+    hogs = [subprocess.Popen(hog) for _ in range(args.hogs)]
+    try:
+        _run_all(args)
+    finally:
+        for h in hogs:
+            h.kill()
+            h.wait()
+
+
+def _run_all(args: argparse.Namespace) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         out = args.keep or Path(tmp)
         for name in [c for c in args.candidates for _ in range(args.repeat)]:

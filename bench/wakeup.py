@@ -6,7 +6,11 @@ wake-up lateness and the period statistics bench/loop.py reports (p99, share of 
 > 1.5 periods). No loop on this machine can do better than this; compare bench/loop.py's
 figures with it.
 
-Run: .venv/bin/python bench/wakeup.py [--seconds 20] [--spin 0 150]
+Each setting runs twice: as the system is, and holding the CPU wake-up latency request at
+0 (cdpr_ros_common.realtime.CpuLatencyHold, the nodes' cpu_latency_limit: idle CPUs poll
+instead of halting; needs write access to /dev/cpu_dma_latency).
+
+Run: .venv/bin/python bench/wakeup.py [--seconds 20] [--spin 0 150] [--cpu 1]
 """
 
 from __future__ import annotations
@@ -17,6 +21,8 @@ import os
 import time
 
 import numpy as np
+
+from cdpr_ros_common.realtime import CpuLatencyHold
 
 PERIOD = 5e-4  # [s]
 CLOCK_MONOTONIC, TIMER_ABSTIME = 1, 1
@@ -57,7 +63,10 @@ def main() -> None:
     ap.add_argument("--seconds", type=float, default=20.0, help="per setting [s]")
     ap.add_argument("--spin", type=float, nargs="*", default=[0.0, 150.0], help="[us]")
     ap.add_argument("--fifo", type=int, default=40, help="SCHED_FIFO priority (0: none)")
+    ap.add_argument("--cpu", type=int, help="pin the loop to this CPU (the rescue YAML's: 1)")
     args = ap.parse_args()
+    if args.cpu is not None:
+        os.sched_setaffinity(0, {args.cpu})
     fifo = "normal scheduling"
     if args.fifo > 0:
         try:
@@ -66,15 +75,26 @@ def main() -> None:
         except (OSError, AttributeError) as err:
             fifo = f"normal scheduling (SCHED_FIFO refused: {err})"
     print(f"bare 2 kHz sleep loop, {args.seconds:g} s per setting, {fifo}")
-    print("| spin us | wake-up late p50 / p99 / p99.9 us | period p99 / max us | late % |")
-    print("|---|---|---|---|")
+    print("| spin us | CPU latency request | wake-up late p50 / p99 / p99.9 us | period p99 / "
+          "max us | late % |")  # fmt: skip
+    print("|---|---|---|---|---|")
     for spin in args.spin:
-        r = run(args.seconds, spin * 1e-6)
-        print(
-            f"| {spin:g} | {r['late_p50']:.0f} / {r['late_p99']:.0f} / {r['late_p999']:.0f} | "
-            f"{r['period_p99']:.0f} / {r['period_max']:.0f} | {r['late_pct']:.3f} |",
-            flush=True,
-        )
+        for held in (False, True):
+            hold = CpuLatencyHold(0.0) if held else None
+            if hold is not None and hold.why:
+                print(f"| {spin:g} | not held: {hold.why} | | | |")
+                continue
+            try:
+                r = run(args.seconds, spin * 1e-6)
+            finally:
+                if hold is not None:
+                    hold.close()
+            print(
+                f"| {spin:g} | {'0 us' if held else 'none'} | {r['late_p50']:.0f} / "
+                f"{r['late_p99']:.0f} / {r['late_p999']:.0f} | {r['period_p99']:.0f} / "
+                f"{r['period_max']:.0f} | {r['late_pct']:.3f} |",
+                flush=True,
+            )
 
 
 if __name__ == "__main__":

@@ -266,6 +266,9 @@ class ForceNode(Node):
             )
         threaded = bool(self.get_parameter("publisher_thread").value)
         prio = int(self.get_parameter("fifo_priority").value)
+        middleware = int(self.get_parameter("middleware_fifo_priority").value)
+        if middleware > 0:  # below the receive threads: an arriving state must not wait
+            prio = min(prio, middleware)  # behind this node's own writes (~75 us a cycle)
         gain = None
         if self.robot.winches:
             gain = JointMap(self.robot).arrays.effort_gain
