@@ -336,15 +336,29 @@ class SetpointWindow:
 
 
 def detector_residuals(
-    robot: RobotModel, fk: FkResult, used: BoolArray, attribute_above: float
+    robot: RobotModel,
+    fk: FkResult,
+    used: BoolArray,
+    attribute_above: float,
+    lengths: FloatArray | None = None,
 ) -> FloatArray:
     """Per-cable length residuals [m] for the break detector: the leave-one-out (deleted)
     residuals of :func:`forward_kinematics.deleted_residuals` when some |residual| of a used
     cable exceeds ``attribute_above`` [m] (they name the cable that disagrees; a QR per
-    call), else the plain residuals (too small to be evidence anyway).
+    call), else the plain residuals (too small to be evidence anyway). A measured length
+    <= 0 (``lengths`` [m]) fits no pose: that cable's residual is +inf, whatever the solve
+    did (a broken cable's drum that reeled in past zero makes the solve fail, and then its
+    residuals name nobody).
 
     # called from the 2 kHz tick
     """
+    e = _residuals(robot, fk, used, attribute_above)
+    if lengths is not None and (impossible := lengths <= 0.0).any():
+        e = np.where(impossible, np.inf, e)
+    return e
+
+
+def _residuals(robot: RobotModel, fk: FkResult, used: BoolArray, attribute_above: float):
     e = fk.residual
     with np.errstate(invalid="ignore"):
         big = bool(np.any(np.abs(e[used]) > attribute_above))

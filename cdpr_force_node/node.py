@@ -154,7 +154,7 @@ class ForceNode(Node):
         self._expected_frame: str = values["expected_frame_id"]
         self._output_phase: float = values["output_phase"]
         self._joint_mode = values["state_source"] == "joint_states"
-        # (estimate, tension, rate, stamp) of the joint states taken this cycle, for the
+        # (estimate, lengths, tension, rate, stamp) of the joint states taken this cycle, for the
         # detector and the PoseEstimate after its setpoint
         self._poses_due: list[tuple] = []
         self._kind = "joint state" if self._joint_mode else "platform state"
@@ -512,7 +512,7 @@ class ForceNode(Node):
         # The rest (bookkeeping, detector, PoseEstimate) waits until this cycle's setpoint
         # is out: it must not stand between a state and the forces that answer it. A
         # detection then removes the cable from the next cycle on, 0.5 ms later.
-        self._poses_due.append((est, tension, rate, stamp))
+        self._poses_due.append((est, rho, tension, rate, stamp))
         self.latest_state = (est.x, est.x_dot, stamp, fresh[0], (), fresh[1])
 
     def _after_setpoint(self) -> None:
@@ -522,7 +522,7 @@ class ForceNode(Node):
         # called from the 2 kHz tick
         """
         while self._poses_due:
-            est, tension, rate, stamp = self._poses_due.pop(0)
+            est, rho, tension, rate, stamp = self._poses_due.pop(0)
             if not est.ok:
                 self._fk_failures += 1
                 self._window_fk_failures += 1
@@ -530,17 +530,19 @@ class ForceNode(Node):
             if self._detector is not None:
                 # the setpoints the drives were given, before this cycle's joins them
                 setpoints = self._setpoints.minimum(time.monotonic())
-                self._detect(est, tension, rate, stamp, setpoints)
+                self._detect(est, rho, tension, rate, stamp, setpoints)
             self._publish_pose(est, tension, stamp)
 
-    def _detect(self, est, tension, rate, stamp: tuple[int, int], setpoints) -> None:
+    def _detect(self, est, rho, tension, rate, stamp: tuple[int, int], setpoints) -> None:
         """Feed the break detector one joint state; a detection is published as a
         CableBreak (reason "detected", the joint state's stamp), logged with its evidence
         and removes the cable as a break event does.
 
         # called from the 2 kHz tick
         """
-        residuals = detector_residuals(self.robot, est.fk, est.used, self._attribute_above)
+        residuals = detector_residuals(
+            self.robot, est.fk, est.used, self._attribute_above, lengths=rho
+        )
         found = self._detector.update(tension, setpoints, residuals, rate, self._fk_intact)
         for ev in found:
             what = (

@@ -16,7 +16,14 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from cdpr_core.cell_estimator import JointMap, PoseEstimator, SetpointWindow, WinchArrays
+from cdpr_core.break_detector import BreakDetector
+from cdpr_core.cell_estimator import (
+    JointMap,
+    PoseEstimator,
+    SetpointWindow,
+    WinchArrays,
+    detector_residuals,
+)
 from cdpr_core.errors import InputError
 from cdpr_core.forward_kinematics import cable_lengths
 from cdpr_core.robot import (
@@ -161,6 +168,30 @@ def test_setpoint_window_minimum_against_brute_force(pushes, now):
         return
     values = [applying_at_start[-1]] + [f for t, f in pushes if start < t <= now]
     assert got == min(values)
+
+
+def test_a_length_no_pose_has_is_evidence_of_that_cable_at_once():
+    """A measured length <= 0 (a broken cable's drum reeled in past zero) fails the solve;
+    its residual is +inf all the same, so the detector names that cable after exactly
+    ``debounce`` samples, even before any setpoint history exists (no slack evidence)."""
+    x = np.array([0.35, 0.8])
+    rho = cable_lengths(R2, x)
+    used = np.ones(R2.m, bool)
+    est = PoseEstimator(R2).update(rho, np.zeros(R2.m), used)
+    plain = detector_residuals(R2, est.fk, est.used, 0.0025)
+    np.testing.assert_array_equal(detector_residuals(R2, est.fk, est.used, 0.0025, rho), plain)
+    bad = rho.copy()
+    bad[1] = -3.0
+    det = BreakDetector(R2.m, tension_low=2.5, setpoint_high=4.0, residual_max=0.005,
+                        runaway_rate=2.0, debounce=3)  # fmt: skip
+    nan = np.full(R2.m, np.nan)  # no setpoint history, no tensions: no slack evidence
+    for k in range(3):
+        est = PoseEstimator(R2).update(bad, np.zeros(R2.m), used)
+        assert not est.ok
+        e = detector_residuals(R2, est.fk, est.used, 0.0025, bad)
+        assert e[1] == math.inf and not np.isinf(np.delete(e, 1)).any()
+        found = det.update(nan, nan, e, np.zeros(R2.m))
+        assert [(f.cable, f.kinds) for f in found] == ([(1, ("length",))] if k == 2 else [])
 
 
 def _bench():
