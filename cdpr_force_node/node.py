@@ -1054,11 +1054,13 @@ class ForceNode(Node):
         if rate < 0.95 * target:
             found.append((WARN, f"rate {rate:.0f} Hz < target"))
         if st.window_output_overruns > 0.01 * max(st.window_cycles, 1):
-            found.append((WARN, (
+            text = (
                 f"{st.window_output_overruns} of {st.window_cycles} setpoints in {span:.1f} s "
                 f"computed longer than output_phase {self._output_phase * 1e6:.0f} us (sent "
                 "late)"
-            )))  # fmt: skip
+            )
+            found.append((WARN, text))
+            self._warn(text, "output phase overruns")
         st.window_output_overruns = 0
         if found:
             worst = max(level for level, _ in found)

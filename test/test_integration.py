@@ -330,6 +330,21 @@ def test_force_node_refuses_a_bad_configuration(ros_domain, tmp_path, args, reas
     assert reason in proc.log()
 
 
+def test_setpoints_later_than_the_output_phase_are_a_warning(ros_domain, tmp_path):
+    """An output_phase shorter than any cycle's computation (1 us): every setpoint goes out
+    late, which /diagnostics and the log report as a WARN, not a silent counter."""
+    force = NodeProcess("force_node", ["--ros-args", "-p", "output_phase:=0.000001"],
+                        ros_domain, tmp_path)  # fmt: skip
+    try:
+        deadline = time.monotonic() + 20.0
+        want = "computed longer than output_phase 1 us (sent late)"
+        while want not in force.log() and time.monotonic() < deadline and force.running():
+            time.sleep(0.1)
+        assert want in force.log(), force.log()[-2000:]
+    finally:
+        force.stop()
+
+
 def test_force_node_runs_on_its_defaults_and_sigint_stops_it_at_once(ros_domain, tmp_path):
     """No parameters at all (`ros2 run cdpr_control force_node`): the default inline loop
     holds f_min without states, and SIGINT ends it cleanly within a second."""
