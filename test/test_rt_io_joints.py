@@ -140,6 +140,7 @@ def _cases(jm: JointMap, rng: np.random.Generator) -> list[JointState]:
     bad_e[-1] = math.inf
     huge = qd.copy()
     huge[0] = 1e12
+    extra, pad = [f"extra_joint_{i}" for i in range(2000)], [0.0] * 2000
     out += [
         (names[:-1], q[:-1], qd[:-1], e[:-1]),  # a missing joint
         ([*names, "tool_joint"], [*q, 0], [*qd, 0], [*e, 0]),  # an unknown extra joint
@@ -152,6 +153,7 @@ def _cases(jm: JointMap, rng: np.random.Generator) -> list[JointState]:
         (names, q, huge, e),  # absurd
         ([], [], [], []),  # empty
         (["x" * 300, *names[1:]], q, qd, e),  # a name longer than the C buffer
+        (names + extra, [*q, *pad], [*qd, *pad], [*e, *pad]),  # 2000 more: names cut in C
         (names, q, qd, e),  # valid again after all that
         (names[::-1], q[::-1], qd[::-1], e[::-1]),
     ]

@@ -704,6 +704,13 @@ int32_t cdpr_io_set_joints(cdpr_io_t *io, const char *const *names, const double
 
 static const char *name_of(const rosidl_runtime_c__String *s) { return s->data ? s->data : ""; }
 
+/* A message's name equals `want` byte for byte, length included (a name with a NUL inside
+ * is not its prefix: rclpy would not take it for one either). */
+static int same_name(const rosidl_runtime_c__String *s, const char *want) {
+  const size_t n = strlen(want);
+  return s->size == n && (n == 0 || (s->data && memcmp(s->data, want, n) == 0));
+}
+
 /* The message order of the robot's joints (io->perm) from the message's names: 0, or
  * CDPR_IO_JOINT_NAMES for unknown, missing or repeated names. The last list that matched
  * is cached: a broadcaster sends the same list every time (k string compares). */
@@ -711,7 +718,7 @@ static int32_t match_names(cdpr_io_t *io, const rosidl_runtime_c__String__Sequen
   const size_t k = names->size;
   if (k == (size_t)io->cached_k) {
     size_t j = 0;
-    while (j < k && strcmp(name_of(&names->data[j]), io->cached_names[j]) == 0) ++j;
+    while (j < k && same_name(&names->data[j], io->cached_names[j])) ++j;
     if (j == k) return CDPR_IO_JOINT_OK;
   }
   if (k != (size_t)io->m) return CDPR_IO_JOINT_NAMES; /* each joint once, no other joint */
@@ -719,7 +726,7 @@ static int32_t match_names(cdpr_io_t *io, const rosidl_runtime_c__String__Sequen
   for (int32_t i = 0; i < io->m; ++i) {
     int32_t found = -1;
     for (size_t j = 0; j < k; ++j)
-      if (strcmp(name_of(&names->data[j]), io->joint_names[i]) == 0) {
+      if (same_name(&names->data[j], io->joint_names[i])) {
         if (found >= 0) return CDPR_IO_JOINT_NAMES; /* repeated */
         found = (int32_t)j;
       }
