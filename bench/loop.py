@@ -1,7 +1,9 @@
 """Loop benchmark: the whole system over DDS (sim_node, force_node, recorder as processes).
 
 For each candidate (a set of force-node parameters, CANDIDATES), runs the r = 2 rescue for
---seconds of motion and prints, from the recorded bag: achieved rate, period p50/p99/max,
+--seconds of motion and prints, from the recorded bag: achieved rate, period p50/p99/max
+(of the setpoint stream from the first to the last answer to a state, a stale episode's
+holds included: the run's end, when the sim stops, is no gap),
 late cycles (> 1.5 periods), compute time per cycle, state-to-setpoint latency p50/p99
 across processes (the force node's publish time of a setpoint minus the sim's publish time
 of the state it was computed from, both wall clock: the setpoint stamp and the state's DDS
@@ -159,6 +161,7 @@ def analyse(bag: Path, state_topic: str = topics.STATE.name) -> dict[str, float]
     # state stamp -> (cycle, setpoint stamp, compute time, recorder receive, source time)
     first: dict[int, tuple[int, int, float, int, int]] = {}
     stamps, all_cycles = [], []
+    holds: list[int] = []  # stamps of the stale holds (state stamp 0)
     worst = {"max_wake_late_s": np.nan, "max_gil_wait_s": np.nan, "max_publish_s": np.nan}
     for m in reader.messages([state_topic, topics.SETPOINT.name, topics.DIAGNOSTICS.name]):
         if m.topic == topics.DIAGNOSTICS.name:
@@ -181,9 +184,10 @@ def analyse(bag: Path, state_topic: str = topics.STATE.name) -> dict[str, float]
         sp = deserialize_message(m.data, WinchSetpoint)
         all_cycles.append(sp.cycle)
         st = sp.state_stamp.sec * 10**9 + sp.state_stamp.nanosec
-        if st == 0:
-            continue  # computed before any state (safe hold)
         stamp = sp.header.stamp.sec * 10**9 + sp.header.stamp.nanosec
+        if st == 0:
+            holds.append(stamp)  # a stale hold: before the first state, or a stale episode
+            continue
         stamps.append(stamp)
         if st not in first or sp.cycle < first[st][0]:
             first[st] = (sp.cycle, stamp, sp.compute_time, m.log_time_ns, sp.state_source_time)
@@ -192,13 +196,16 @@ def analyse(bag: Path, state_topic: str = topics.STATE.name) -> dict[str, float]
     if len(stamps) < 2 or not pairs:
         raise RuntimeError(f"{bag}: no setpoints computed from recorded states (node logs)")
     stamps_a = np.sort(np.array(stamps, dtype=np.int64))
-    period = np.diff(stamps_a) * 1e-3  # us
+    # The stream the drives get between the first and the last answer: the holds of a stale
+    # episode in it (the sim's end, a stall) are setpoints too, not a gap.
+    inside = [h for h in holds if stamps_a[0] < h < stamps_a[-1]]
+    period = np.diff(np.sort(np.concatenate([stamps_a, np.array(inside, dtype=np.int64)]))) * 1e-3
     compute = np.array([p[3] for p in pairs])
     at_rec = np.array([p[4] - state_rx[p[0]] for p in pairs]) * 1e-3
     e2e = np.array([p[2] - p[5] for p in pairs if p[5]] or [np.nan]) * 1e-3
     span = (stamps_a[-1] - stamps_a[0]) * 1e-9
     return {
-        "rate_hz": (len(stamps_a) - 1) / span,
+        "rate_hz": (len(stamps_a) + len(inside) - 1) / span,
         "p50_us": float(np.percentile(period, 50)),
         "p99_us": float(np.percentile(period, 99)),
         "max_us": float(period.max()),

@@ -38,10 +38,22 @@ def _stamp(msg_stamp, ns: int) -> None:
     msg_stamp.sec, msg_stamp.nanosec = divmod(ns, 1_000_000_000)
 
 
-def _synthetic_bag(path: Path) -> Path:
+def _synthetic_bag(path: Path, stale: range = range(0)) -> Path:
+    """``stale``: states that never come; the node holds f_min meanwhile (setpoints of
+    state stamp 0 on the same grid), as it does before the first state."""
     msgs = []  # (recorder receive time, topic, cdr)
+    for k in range(-20 if stale else 0, 0):  # holds before the first state: not counted
+        sp = WinchSetpoint(cycle=0)
+        _stamp(sp.header.stamp, T0 + k * 500_000)
+        msgs.append((T0 + k * 500_000 + 30_000, topics.SETPOINT.name, sp))
     for k in range(STATES):
         t = T0 + k * 1_000_000
+        if k in stale:
+            for after_us in (FIRST_US, SECOND_US):
+                sp = WinchSetpoint(cycle=2 * k + (after_us == SECOND_US))
+                _stamp(sp.header.stamp, t + after_us * 1000)
+                msgs.append((t + after_us * 1000 + 30_000, topics.SETPOINT.name, sp))
+            continue
         st = PlatformState(step=k)
         _stamp(st.header.stamp, t)
         late = k % REVERSED_EVERY == 0
@@ -84,5 +96,15 @@ def test_periods_count_every_setpoint_and_the_gaps(tmp_path: Path) -> None:
     # 1999 ms simulated; received from 200 us after the first state to 50 us after the last
     assert r["sim_rtf"] == pytest.approx(1999.0 / (1999.0 - 0.15))
     assert r["late_pct"] == pytest.approx(100.0 / (2 * STATES - 2))
+    span_s = ((STATES - 1) * 1000 + SECOND_US - FIRST_US) * 1e-6
+    assert r["rate_hz"] == pytest.approx((2 * STATES - 2) / span_s)
+
+
+def test_a_stale_episode_s_holds_are_setpoints_not_a_gap(tmp_path: Path) -> None:
+    """100 ms without states (the sim's end, a stall): the node held f_min on the grid, so
+    the drives' stream has no gap; holds before the first state are not counted."""
+    r = _loop_module().analyse(_synthetic_bag(tmp_path / "run.mcap", stale=range(1500, 1600)))
+    assert r["p50_us"] == pytest.approx(500.0)
+    assert r["max_us"] == pytest.approx(1000.0)  # still only the dropped cycle's hole
     span_s = ((STATES - 1) * 1000 + SECOND_US - FIRST_US) * 1e-6
     assert r["rate_hz"] == pytest.approx((2 * STATES - 2) / span_s)
