@@ -245,6 +245,10 @@ typedef struct {
   atomic_ullong head, tail;  /* slots written by the loop / published by the thread */
   atomic_ullong dropped;
   atomic_llong max_publish_ns; /* longest rcl_publish pair since the last read */
+  /* Messages of the watched subscription reported by its callback and taken: their
+   * difference is what waits untaken (cdpr_io_spin_until), whatever the order of a take
+   * and its message's callback (take_counted). */
+  atomic_llong arrived_total, taken_total;
   slot_t ring[CDPR_IO_RING];
   atomic_ullong pose_head, pose_tail, pose_dropped;
   pose_slot_t pose_ring[CDPR_IO_POSE_RING];
@@ -417,6 +421,25 @@ static int32_t failed(cdpr_io_t *io, rcl_ret_t ret) {
   return (int32_t)ret;
 }
 
+/* rcl_take that keeps the arrived/taken counts of the watched subscription: a take counts
+ * one; a take that finds nothing marks every message reported before it as gone (taken or
+ * dropped by a full history), while a callback that comes after its message was taken
+ * leaves nothing pending. */
+static rcl_ret_t take_counted(cdpr_io_t *io, const rcl_subscription_t *sub, void *msg,
+                              rmw_message_info_t *info) {
+  const long long reported = atomic_load(&io->arrived_total);
+  rcl_ret_t ret = rcl_take(sub, msg, info, NULL);
+  if (sub != io->watched) return ret;
+  if (ret == RCL_RET_OK) {
+    atomic_fetch_add(&io->taken_total, 1);
+  } else if (ret == RCL_RET_SUBSCRIPTION_TAKE_FAILED) {
+    long long taken = atomic_load(&io->taken_total);
+    while (taken < reported && !atomic_compare_exchange_weak(&io->taken_total, &taken, reported)) {
+    }
+  }
+  return ret;
+}
+
 static int64_t stamp_of(const builtin_interfaces__msg__Time *t) {
   return (int64_t)t->sec * 1000000000 + t->nanosec;
 }
@@ -472,7 +495,7 @@ int32_t cdpr_io_take_states(cdpr_io_t *io, const rcl_subscription_t *sub, cdpr_s
     }
   for (;;) {
     rmw_message_info_t info = rmw_get_zero_initialized_message_info();
-    rcl_ret_t ret = rcl_take(sub, &io->state, &info, NULL);
+    rcl_ret_t ret = take_counted(io, sub, &io->state, &info);
     if (ret == RCL_RET_SUBSCRIPTION_TAKE_FAILED) return 0;
     if (ret != RCL_RET_OK) return failed(io, ret);
     out->taken++;
@@ -589,7 +612,9 @@ int32_t cdpr_io_publish(cdpr_io_t *io, const rcl_publisher_t *setpoint_pub,
 /* Called by the middleware's listener thread for each new message of the watched
  * subscription. */
 static void on_arrival(const void *user_data, size_t number_of_events) {
-  if (number_of_events > 0) sem_post(&((cdpr_io_t *)user_data)->arrival);
+  cdpr_io_t *io = (cdpr_io_t *)user_data;
+  atomic_fetch_add(&io->arrived_total, (long long)number_of_events);
+  if (number_of_events > 0) sem_post(&io->arrival);
 }
 
 /* Count the arrivals on `sub` (it must be in no executor: rcl keeps one callback per
@@ -643,14 +668,14 @@ int32_t cdpr_io_wait_arrival(cdpr_io_t *io, int64_t deadline_ns, int64_t spin_ns
 }
 
 /* Busy-wait until the CLOCK_MONOTONIC time deadline_ns (the force node's output phase: a
- * setpoint goes out at a fixed time after its cycle's start), or until a message arrives
- * on the watched subscription: the setpoint waiting then goes out at once and the new
- * state's cycle starts (its arrival is left counted for the next wait). Returns 1 for an
- * arrival, 0 at the deadline. */
+ * setpoint goes out at a fixed time after its cycle's start), or until a message waits
+ * untaken on the watched subscription: the setpoint waiting then goes out at once and the
+ * new state's cycle starts (its arrival is left counted for the next wait). A callback
+ * that comes only after its message was taken releases nothing. Returns 1 for a message,
+ * 0 at the deadline. */
 int32_t cdpr_io_spin_until(cdpr_io_t *io, int64_t deadline_ns) {
-  int pending = 0;
   while (now_ns() < deadline_ns)
-    if (io->watched && sem_getvalue(&io->arrival, &pending) == 0 && pending > 0) return 1;
+    if (io->watched && atomic_load(&io->arrived_total) > atomic_load(&io->taken_total)) return 1;
   return 0;
 }
 
@@ -779,7 +804,7 @@ int32_t cdpr_io_take_joint(cdpr_io_t *io, const rcl_subscription_t *sub, cdpr_jo
     return (int32_t)RCL_RET_ERROR;
   }
   rmw_message_info_t info = rmw_get_zero_initialized_message_info();
-  rcl_ret_t ret = rcl_take(sub, &io->joints, &info, NULL);
+  rcl_ret_t ret = take_counted(io, sub, &io->joints, &info);
   if (ret == RCL_RET_SUBSCRIPTION_TAKE_FAILED) return 0;
   if (ret != RCL_RET_OK) return failed(io, ret);
   const sensor_msgs__msg__JointState *js = &io->joints;
@@ -867,7 +892,7 @@ int32_t cdpr_io_take_setpoints(cdpr_io_t *io, const rcl_subscription_t *sub,
     }
   for (;;) {
     rmw_message_info_t info = rmw_get_zero_initialized_message_info();
-    rcl_ret_t ret = rcl_take(sub, &io->command, &info, NULL);
+    rcl_ret_t ret = take_counted(io, sub, &io->command, &info);
     if (ret == RCL_RET_SUBSCRIPTION_TAKE_FAILED) return 0;
     if (ret != RCL_RET_OK) return failed(io, ret);
     out->taken++;
