@@ -128,6 +128,20 @@ class _Command(ctypes.Structure):
     ]
 
 
+class _Efforts(ctypes.Structure):
+    """csrc/rt_io.c cdpr_efforts_t (same field order and types)."""
+
+    _fields_ = [
+        ("effort", _d * MAX_CABLES),
+        ("taken", _i32),
+        ("rejected", _i32),
+        ("kept", _i32),
+        ("error", _i32),
+        ("error_size", _i32),
+        ("error_value", _d * MAX_CABLES),
+    ]
+
+
 class _Platform(ctypes.Structure):
     """csrc/rt_io.c cdpr_platform_t (same field order and types)."""
 
@@ -236,6 +250,12 @@ def load() -> tuple[ctypes.CDLL | None, str]:
     lib.cdpr_io_set_joints.restype = _i32
     lib.cdpr_io_set_pose_frame_id.argtypes = [_vp, ctypes.c_char_p]
     lib.cdpr_io_set_pose_frame_id.restype = _i32
+    lib.cdpr_io_set_joint_names.argtypes = [_vp, ctypes.POINTER(ctypes.c_char_p)]
+    lib.cdpr_io_set_joint_names.restype = _i32
+    lib.cdpr_io_publish_joints.argtypes = [_vp, _vp, _i64, _vp, _vp, _vp]
+    lib.cdpr_io_publish_joints.restype = _i32
+    lib.cdpr_io_take_efforts.argtypes = [_vp, _vp, _vp]
+    lib.cdpr_io_take_efforts.restype = _i32
     lib.cdpr_io_take_joint.argtypes = [_vp, _vp, _vp]
     lib.cdpr_io_take_joint.restype = _i32
     lib.cdpr_io_publish_pose.argtypes = [_vp, _vp, _vp]
@@ -249,7 +269,7 @@ def load() -> tuple[ctypes.CDLL | None, str]:
     # The waits, the DDS writes and the thread's join release the GIL (lib).
     fast = keeping_the_gil(lib)
     per_cycle = ("cdpr_io_take_states", "cdpr_io_take_setpoints", "cdpr_io_publish",
-                 "cdpr_io_take_joint", "cdpr_io_publish_pose")  # fmt: skip
+                 "cdpr_io_take_joint", "cdpr_io_publish_pose", "cdpr_io_take_efforts")  # fmt: skip
     for name in per_cycle:
         getattr(fast, name).argtypes = getattr(lib, name).argtypes
         getattr(fast, name).restype = getattr(lib, name).restype
@@ -688,6 +708,11 @@ class SimIo(_Io):
 
     def __init__(self, robot: Any, setpoint_sub: Any, state_pub: Any) -> None:
         super().__init__(robot, setpoint_sub, False, 0)
+        self.efforts = _Efforts()
+        self._efforts_ref = ctypes.byref(self.efforts)
+        self._effort = np.ctypeslib.as_array(self.efforts.effort)[: robot.m]
+        self._joint_pub: int | None = None
+        self._joint_arrays = [np.zeros(robot.m) for _ in range(3)]
         self._pub = state_pub.handle.pointer
         self.command = _Command()
         self._command_ref = ctypes.byref(self.command)
@@ -718,6 +743,56 @@ class SimIo(_Io):
             raise self._fail(code, "take WinchSetpoint")
         c = self.command
         return None if c.taken == c.rejected + c.older + c.stale else self._forces.copy()
+
+    def set_joint_states(self, names: tuple[str, ...], joint_pub: Any) -> None:
+        """Cell interface: the joint names of the published JointStates (cable order) and
+        their rclpy publisher (it must outlive this object). With it, the watched
+        subscription of the constructor is the effort array's (:meth:`take_efforts`)."""
+        if len(names) != self._robot.m:
+            raise ValueError(f"need {self._robot.m} joint names, got {len(names)}")
+        raw = (ctypes.c_char_p * len(names))(*(n.encode() for n in names))
+        if not self._lib.cdpr_io_set_joint_names(self._io, raw):
+            raise MemoryError("cdpr_io_set_joint_names failed")
+        self._joint_pub = joint_pub.handle.pointer
+
+    def publish_joints(
+        self,
+        stamp_ns: int,
+        position: NDArray[np.float64],
+        velocity: NDArray[np.float64],
+        effort: NDArray[np.float64],
+    ) -> None:
+        """Publish one JointState (m positions [rad], velocities [rad/s], efforts).
+
+        # called from the 1 kHz stepping thread
+        """
+        bufs = self._joint_arrays
+        for buf, values in zip(bufs, (position, velocity, effort), strict=True):
+            buf[:] = values
+        code = self._lib.cdpr_io_publish_joints(
+            self._io, self._joint_pub, stamp_ns, *(b.ctypes.data for b in bufs)
+        )
+        if code:
+            raise self._fail(code, "publish JointState")
+
+    def take_efforts(self) -> NDArray[np.float64] | None:
+        """Take every waiting effort array: a copy of the last valid one (m finite
+        entries), or None; ``efforts`` has the counts, :meth:`effort_rejection` the reason.
+
+        # called from the 1 kHz stepping thread
+        """
+        code = self._fast.cdpr_io_take_efforts(self._io, self._sub, self._efforts_ref)
+        if code:
+            raise self._fail(code, "take effort array")
+        return self._effort.copy() if self.efforts.kept else None
+
+    def effort_rejection(self) -> tuple[str, str]:
+        """(why, kind) of the last rejected effort array, in _on_efforts' words."""
+        e = self.efforts
+        if e.error == 1:
+            return f"{e.error_size} efforts for {self._robot.m} cables", "size"
+        values = list(e.error_value[: min(e.error_size, MAX_CABLES)])
+        return f"NaN/Inf effort {values}", "nan"
 
     def rejection(self) -> str:
         """Why the last rejected setpoint was rejected (the sim's own wording)."""

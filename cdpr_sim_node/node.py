@@ -195,7 +195,7 @@ class SimNode(Node):
         self.io_note = self._make_rt_io(p.rt_io)
         if self._io is None and self._setpoints_in:
             self.create_subscription(WinchSetpoint, SETPOINT.name, self._on_setpoint, REALTIME_QOS)
-        if not self._setpoints_in:
+        if not self._setpoints_in and self._io is None:
             # best effort keep last 16: a reliable default-QoS writer (`ros2 topic pub`) matches
             self.create_subscription(
                 Float64MultiArray, EFFORT_COMMANDS.name, self._on_efforts, REALTIME_QOS
@@ -254,12 +254,19 @@ class SimNode(Node):
             raise ConfigError(str(err)) from err
         if not use:
             return note
-        self._raw_setpoint_sub = rt_io.executor_free_subscription(
-            self, WinchSetpoint, SETPOINT.name, REALTIME_QOS
-        )
+        if self._setpoints_in:
+            self._raw_setpoint_sub = rt_io.executor_free_subscription(
+                self, WinchSetpoint, SETPOINT.name, REALTIME_QOS
+            )
+        else:  # cell: the effort arrays, taken by the stepping thread as setpoints are
+            self._raw_setpoint_sub = rt_io.executor_free_subscription(
+                self, Float64MultiArray, EFFORT_COMMANDS.name, REALTIME_QOS
+            )
         self._io = SimIo(self.robot, self._raw_setpoint_sub, self._pub_state)
         self._io.set_frame_id(self.rt_params.frame_id)
         self._io.watch()
+        if self._cell is not None:
+            self._io.set_joint_states(tuple(w.joint for w in self.robot.winches), self._pub_joints)
         return "compiled"
 
     # ---------------------------------------------------------------- parameters
@@ -315,6 +322,11 @@ class SimNode(Node):
         if not np.all(np.isfinite(e)):
             self._reject(f"NaN/Inf effort {e.tolist()}", "nan")
             return
+        self._accept_efforts(e)
+
+    def _accept_efforts(self, e: FloatArray) -> None:
+        """A finite effort array of m entries: converted to tensions [N], checked against
+        [0, f_max] and held as the newest command."""
         f = tensions_from_efforts(self.robot.winches, e)
         lo, hi = self._tension_range
         bad = np.flatnonzero((f < lo) | (f > hi))
@@ -327,6 +339,18 @@ class SimNode(Node):
             )
             return
         self._accept(np.maximum(f, 0.0), False, self._awaited_stamp_ns, False)
+
+    def _take_commands(self) -> None:
+        """The compiled take of the controller's newest command: setpoints, or effort
+        arrays on the cell interface. # called from the 1 kHz stepping thread"""
+        if self._setpoints_in:
+            self._take_setpoints()
+            return
+        e = self._io.take_efforts()
+        if self._io.efforts.rejected:
+            self._reject(*self._io.effort_rejection())
+        if e is not None:
+            self._accept_efforts(e)
 
     def _take_setpoints(self) -> None:
         """The compiled twin of _on_setpoint: the newest valid setpoint, taken in the
@@ -445,8 +469,8 @@ class SimNode(Node):
                 if late > _MAX_LAG_S * 1e9 or p.realtime_factor != rtf:
                     self._reanchors += late > _MAX_LAG_S * 1e9
                     rtf, anchor, anchor_step = p.realtime_factor, now, self.step
-                if self._io is not None and self._setpoints_in:
-                    self._take_setpoints()
+                if self._io is not None:
+                    self._take_commands()
                 self._step_once(p, dt, stamp0 + self.step * dt_ns)
                 self._track_goal(p)
                 self.step += 1
@@ -468,8 +492,8 @@ class SimNode(Node):
                 # In a fault reaction the sim runs on at real time: waiting for a controller
                 # that is gone would only slow the world down (0.05x in the 0.3.2 issue).
                 if p.lockstep_timeout > 0.0 and held and not self._fault.active:
-                    if self._io is not None and self._setpoints_in and not self._answered.is_set():
-                        self._take_setpoints()  # an answer already here is no wait
+                    if self._io is not None and not self._answered.is_set():
+                        self._take_commands()  # an answer already here is no wait
                     if not self._answered.is_set():
                         # Only a wait that blocks pauses wall time: re-anchoring after every
                         # step adds each wake-up's lateness to the period (0.85-0.9x real
@@ -540,12 +564,12 @@ class SimNode(Node):
 
     def _wait_answer(self, timeout: float) -> bool:
         """Wait until the setpoint answering the latest state is in (lockstep)."""
-        if self._io is None or not self._setpoints_in:
+        if self._io is None:
             return self._answered.wait(timeout)  # set by the subscription callback
         end = time.monotonic() + timeout
         while not self._answered.is_set() and time.monotonic() < end:
             if self._io.wait(end):
-                self._take_setpoints()
+                self._take_commands()
         return self._answered.is_set()
 
     def _watchdog_deadline(self, p: Params) -> float:
@@ -663,6 +687,9 @@ class SimNode(Node):
                 f"joint state of step {self.step} not finite: not published",
                 throttle_duration_sec=_WARN_PERIOD_S,
             )
+            return
+        if self._io is not None:
+            self._io.publish_joints(stamp_ns, s.position, s.velocity, s.effort)
             return
         msg = self._joint_msg
         msg.header.stamp.sec, msg.header.stamp.nanosec = divmod(stamp_ns, 1_000_000_000)
@@ -822,8 +849,8 @@ def main(args: list[str] | None = None) -> int:
         node = SimNode()
         # With the compiled I/O the executor only serves break requests and parameters:
         # the single-threaded one keeps the GIL away from the stepping thread.
-        # In cell mode the effort arrays (1 kHz) come through this executor: the events one.
-        quiet = node.io_note.startswith("compiled") and node.rt_params.interface != "cell"
+        # (In cell mode too: the stepping thread takes the effort arrays itself.)
+        quiet = node.io_note.startswith("compiled")
         executor = SingleThreadedExecutor() if quiet else _make_executor()()
         executor.add_node(node)
         node.start()

@@ -26,6 +26,7 @@ from test_sim_node import _DOMAINS, Probe, Sim, _stamp_ns  # noqa: E402
 from cdpr_core.forward_kinematics import cable_lengths  # noqa: E402
 from cdpr_core.robot import effort_from_tension, load_robot, resolve_robot_file  # noqa: E402
 from cdpr_msgs.msg import PlatformState  # noqa: E402
+from cdpr_ros_common import rt_io  # noqa: E402
 from cdpr_ros_common.topics import (  # noqa: E402
     DIAGNOSTICS,
     EFFORT_COMMANDS,
@@ -87,8 +88,12 @@ def _efforts(tension: float) -> list[float]:
     return [effort_from_tension(w, tension) for w in ROBOT.winches]
 
 
+_IO = ["rclpy", "compiled"] if rt_io.load()[0] is not None else ["rclpy"]
+
+
+@pytest.mark.parametrize("io", _IO)
 def test_cell_joint_states_follow_the_lengths_and_the_lagged_efforts_then_a_break(
-    start_sim, probe
+    start_sim, probe, io
 ) -> None:
     """Effort arrays from a default-QoS publisher (as `ros2 topic pub`): the joint states
     name the winches in cable order, their positions are the cable lengths of the
@@ -101,7 +106,7 @@ def test_cell_joint_states_follow_the_lengths_and_the_lagged_efforts_then_a_brea
     sim = start_sim(
         interface="cell", max_duration=20.0, drive_time_constant=T, tension_noise=noise,
         drum_velocity_limit=vmax, sensor_delay=0.001, fault_reaction="hold_last",
-        max_command_age=5.0, command_timeout=1.0,
+        max_command_age=5.0, command_timeout=1.0, rt_io=io,
     )  # fmt: skip
     pub = probe.node.create_publisher(Float64MultiArray, EFFORT_COMMANDS.name, 10)
     req = probe.node.create_publisher(UInt16, REQUEST_BREAK.name, 10)
@@ -184,11 +189,14 @@ def test_cell_joint_states_follow_the_lengths_and_the_lagged_efforts_then_a_brea
     assert "incompatible" not in sim.output().lower()
 
 
-def test_cell_bad_effort_arrays_are_dropped_and_the_watchdog_brakes(start_sim, probe) -> None:
+@pytest.mark.parametrize("io", _IO)
+def test_cell_bad_effort_arrays_are_dropped_and_the_watchdog_brakes(start_sim, probe, io) -> None:
     diags: list[DiagnosticArray] = []
     probe.node.create_subscription(DiagnosticArray, DIAGNOSTICS.name, diags.append, DIAGNOSTICS.qos)
     joints = _joints(probe)
-    sim = start_sim(interface="cell", max_duration=20.0, command_timeout=0.1, tension_noise=0.0)
+    sim = start_sim(
+        interface="cell", max_duration=20.0, command_timeout=0.1, tension_noise=0.0, rt_io=io
+    )
     pub = probe.node.create_publisher(Float64MultiArray, EFFORT_COMMANDS.name, 10)
     assert probe.spin_until(lambda: len(joints) > 0 and len(probe.states) > 0, 15.0), sim.output()
     assert probe.spin_until(lambda: pub.get_subscription_count() > 0, 5.0)
@@ -251,7 +259,8 @@ def test_cell_bad_effort_arrays_are_dropped_and_the_watchdog_brakes(start_sim, p
     assert "drive watchdog tripped" in out
 
 
-def test_cell_lockstep_waits_only_for_answers_not_yet_in(start_sim, probe) -> None:
+@pytest.mark.parametrize("io", _IO)
+def test_cell_lockstep_waits_only_for_answers_not_yet_in(start_sim, probe, io) -> None:
     """Answered within its step (10 ms of wall time at realtime_factor 0.1), the lockstep
     in cell mode waits only for answers not yet in (the bug it guards against: a wait and
     a re-anchor on every step). The bound is loose: this probe is Python on a shared CPU."""
@@ -261,7 +270,9 @@ def test_cell_lockstep_waits_only_for_answers_not_yet_in(start_sim, probe) -> No
         pub.publish(Float64MultiArray(data=_efforts(12.0)))
 
     probe.node.create_subscription(JointState, JOINT_STATES.name, answer, JOINT_STATES.qos)
-    sim = start_sim(interface="cell", max_duration=0.5, lockstep_timeout=0.05, realtime_factor=0.1)
+    sim = start_sim(
+        interface="cell", max_duration=0.5, lockstep_timeout=0.05, realtime_factor=0.1, rt_io=io
+    )
     end = time.monotonic() + 40.0
     while sim.proc.poll() is None and time.monotonic() < end:
         probe.spin_for(0.05)

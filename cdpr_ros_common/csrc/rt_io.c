@@ -142,6 +142,17 @@ typedef struct {
 
 enum { CDPR_IO_COMMAND_SIZE = 1, CDPR_IO_COMMAND_NOT_FINITE = 2 };
 
+/* The newest valid effort array taken by the simulator (cell interface: a forward command
+ * controller's input, cdpr_sim_node: its _on_efforts). Arrays carry no stamp: the last
+ * valid one to arrive wins. */
+typedef struct {
+  double effort[CDPR_IO_MAX_CABLES]; /* in the joints' effort unit */
+  int32_t taken, rejected, kept;
+  int32_t error;      /* CDPR_IO_COMMAND_*: why the last rejected one was rejected */
+  int32_t error_size; /* its number of entries */
+  double error_value[CDPR_IO_MAX_CABLES]; /* its first entries (a NaN/Inf one: all m) */
+} cdpr_efforts_t;
+
 /* Codes of cdpr_joints_t.error (the reasons of cell_estimator.JointMap.decode). */
 enum {
   CDPR_IO_JOINT_OK = 0,
@@ -224,6 +235,8 @@ typedef struct {
   cdpr_msgs__msg__WinchSetpoint command;   /* taken (simulator) */
   std_msgs__msg__Float64MultiArray effort;
   sensor_msgs__msg__JointState joints;   /* taken (force node, joint_states) */
+  sensor_msgs__msg__JointState joints_out;    /* published (simulator, cell interface) */
+  std_msgs__msg__Float64MultiArray effort_in; /* taken (simulator, cell interface) */
   cdpr_msgs__msg__PoseEstimate pose_out; /* published (force node, joint_states) */
   int32_t dof, pose_size, m, n;
   /* the winch joints (cdpr_io_set_joints): names, per-cable maps and bounds, and the
@@ -333,6 +346,8 @@ cdpr_io_t *cdpr_io_create(int32_t dof, int32_t pose_size, int32_t m, int32_t n,
            rosidl_runtime_c__String__assign(&e->layout.dim.data[0].label, "cables") &&
            rosidl_runtime_c__double__Sequence__init(&e->data, (size_t)m) &&
            sensor_msgs__msg__JointState__init(&io->joints) &&
+           sensor_msgs__msg__JointState__init(&io->joints_out) &&
+           std_msgs__msg__Float64MultiArray__init(&io->effort_in) &&
            cdpr_msgs__msg__PoseEstimate__init(&io->pose_out) &&
            rosidl_runtime_c__String__assign(&io->pose_out.header.frame_id, "base") &&
            rosidl_runtime_c__double__Sequence__init(&io->pose_out.pose, (size_t)pose_size) &&
@@ -405,6 +420,8 @@ void cdpr_io_destroy(cdpr_io_t *io) {
   cdpr_msgs__msg__WinchSetpoint__fini(&io->setpoint);
   std_msgs__msg__Float64MultiArray__fini(&io->effort);
   sensor_msgs__msg__JointState__fini(&io->joints);
+  sensor_msgs__msg__JointState__fini(&io->joints_out);
+  std_msgs__msg__Float64MultiArray__fini(&io->effort_in);
   cdpr_msgs__msg__PoseEstimate__fini(&io->pose_out);
   free(io);
 }
@@ -803,6 +820,68 @@ int32_t cdpr_io_take_joint(cdpr_io_t *io, const rcl_subscription_t *sub, cdpr_jo
     }
   }
   return 0;
+}
+
+/* ---- the simulator's cell interface: joint states out, effort arrays in ------------- */
+
+/* The names of the published joint states (m, cable order); 1, or 0 when short of memory. */
+int32_t cdpr_io_set_joint_names(cdpr_io_t *io, const char *const *names) {
+  sensor_msgs__msg__JointState *js = &io->joints_out;
+  const size_t m = (size_t)io->m;
+  if (!rosidl_runtime_c__String__Sequence__init(&js->name, m) ||
+      !rosidl_runtime_c__double__Sequence__init(&js->position, m) ||
+      !rosidl_runtime_c__double__Sequence__init(&js->velocity, m) ||
+      !rosidl_runtime_c__double__Sequence__init(&js->effort, m))
+    return 0;
+  for (size_t i = 0; i < m; ++i)
+    if (!rosidl_runtime_c__String__assign(&js->name.data[i], names[i])) return 0;
+  return 1;
+}
+
+/* Publish one joint state (m positions [rad], velocities [rad/s], efforts). 0 or the rcl
+ * code. */
+int32_t cdpr_io_publish_joints(cdpr_io_t *io, const rcl_publisher_t *pub, int64_t stamp_ns,
+                               const double *position, const double *velocity,
+                               const double *effort) {
+  sensor_msgs__msg__JointState *js = &io->joints_out;
+  const size_t bytes = (size_t)io->m * sizeof(double);
+  js->header.stamp.sec = (int32_t)(stamp_ns / 1000000000);
+  js->header.stamp.nanosec = (uint32_t)(stamp_ns % 1000000000);
+  memcpy(js->position.data, position, bytes);
+  memcpy(js->velocity.data, velocity, bytes);
+  memcpy(js->effort.data, effort, bytes);
+  rcl_ret_t ret = rcl_publish(pub, js, NULL);
+  return ret == RCL_RET_OK ? 0 : failed(io, ret);
+}
+
+/* Take every waiting effort array; the last valid one (m finite entries) ends up in
+ * out->effort (out->kept 1). Returns 0 or the rcl code of a failed take. */
+int32_t cdpr_io_take_efforts(cdpr_io_t *io, const rcl_subscription_t *sub, cdpr_efforts_t *out) {
+  out->taken = out->rejected = out->kept = 0;
+  if (io->watched)
+    while (sem_trywait(&io->arrival) == 0) {
+    }
+  for (;;) {
+    rmw_message_info_t info = rmw_get_zero_initialized_message_info();
+    rcl_ret_t ret = rcl_take(sub, &io->effort_in, &info, NULL);
+    if (ret == RCL_RET_SUBSCRIPTION_TAKE_FAILED) return 0;
+    if (ret != RCL_RET_OK) return failed(io, ret);
+    out->taken++;
+    const rosidl_runtime_c__double__Sequence *d = &io->effort_in.data;
+    int err = d->size != (size_t)io->m ? CDPR_IO_COMMAND_SIZE : 0;
+    for (size_t i = 0; !err && i < d->size; ++i)
+      if (!isfinite(d->data[i])) err = CDPR_IO_COMMAND_NOT_FINITE;
+    if (err) {
+      out->rejected++;
+      out->error = err;
+      out->error_size = (int32_t)d->size;
+      const size_t n = d->size < CDPR_IO_MAX_CABLES ? d->size : CDPR_IO_MAX_CABLES;
+      if (n) memcpy(out->error_value, d->data, n * sizeof(double));
+      continue;
+    }
+    memcpy(out->effort, d->data, d->size * sizeof(double));
+    out->kept = 1;
+  }
 }
 
 static int32_t publish_pose_now(cdpr_io_t *io, const rcl_publisher_t *pub,
