@@ -228,9 +228,13 @@ def test_cell_bad_effort_arrays_are_dropped_and_the_watchdog_brakes(start_sim, p
     faults = braked()
     assert all((m.twist.linear.x, m.twist.linear.y) == (0.0, 0.0) for m in faults.values())
 
-    # the drums stand (the platform held by the brake): the delayed joint velocities ~0
-    def locked_joints() -> list[JointState]:  # delayed by one step: two braked states
-        return [j for j in joints if {_stamp_ns(j) - MS, _stamp_ns(j) - 2 * MS} <= set(faults)]
+    # the drums stand (the platform held by the brake): the delayed joint velocities ~0.
+    # Within the braked episode (the silence goes on), from two steps after its first state
+    # on (the sensor delay): by stamp range, as the probe may miss some of the 1 kHz states.
+    first, last = min(faults), max(faults)
+
+    def locked_joints() -> list[JointState]:
+        return [j for j in joints if first + 2 * MS <= _stamp_ns(j) <= last]
 
     assert probe.spin_until(lambda: len(locked_joints()) > 50, 20.0), len(locked_joints())
     locked = locked_joints()

@@ -888,7 +888,7 @@ int32_t cdpr_io_take_efforts(cdpr_io_t *io, const rcl_subscription_t *sub, cdpr_
     }
   for (;;) {
     rmw_message_info_t info = rmw_get_zero_initialized_message_info();
-    rcl_ret_t ret = rcl_take(sub, &io->effort_in, &info, NULL);
+    rcl_ret_t ret = take_counted(io, sub, &io->effort_in, &info);
     if (ret == RCL_RET_SUBSCRIPTION_TAKE_FAILED) return 0;
     if (ret != RCL_RET_OK) return failed(io, ret);
     out->taken++;
