@@ -227,7 +227,9 @@ def test_replay_pause_topic_and_service(original: Path, ros_domain: int, tmp_pat
                 assert future.result().success
                 assert rp.popen.wait(timeout=20) == 0, rp.output()
                 assert "paused" in rp.output() and "resumed" in rp.output()
-            time.sleep(0.2)
+            end = time.monotonic() + 5.0  # a loaded reader may still be taking the tail
+            while len(got.times) < int(RATE_HZ * SECONDS) and time.monotonic() < end:
+                time.sleep(0.05)
             assert len(got.times) == int(RATE_HZ * SECONDS)
             gaps = np.diff(got.times)
             assert gaps.max() > 0.5  # the pause (>= 0.8 s) is one gap ...

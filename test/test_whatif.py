@@ -366,6 +366,13 @@ def live(tmp_path_factory) -> Iterator[dict]:
                                      domain, out))  # fmt: skip
             recording = re.compile(r"\]: recording$", re.M)
             _wait_for(lambda: recording.search(procs[-1].log()), 20.0, "the recorder")
+
+            def recorder_hears_parameter_events() -> bool:  # else the change may go unrecorded
+                executor.spin_once(timeout_sec=0.02)
+                subs = node.get_subscriptions_info_by_topic("/parameter_events")
+                return any(s.node_name == "cdpr_recorder" for s in subs)
+
+            _wait_for(recorder_hears_parameter_events, 20.0, "the recorder's /parameter_events")
             sim_args = [*ros_args, "-p", "max_duration:=1.2", "-p", "wait_for_subscribers:=3"]
             sim = NodeProcess("sim_node", sim_args, domain, out)
             procs.append(sim)
