@@ -293,8 +293,10 @@ def test_bad_messages_and_parameters_are_answered_and_nodes_keep_running(ros_dom
             got.clear()
             _spin_for(node, 1.0)
             assert force.running() and sim.running()
-            assert len(got) > 100, "force node stopped publishing"
-            assert all(np.all(np.asarray(m.forces) <= 150.0) for m in got)
+            # the force node's own (this probe's bad setpoints can arrive late under load)
+            mine = [m for m in got if m.method_name]
+            assert len(mine) > 100, "force node stopped publishing"
+            assert all(np.all(np.asarray(m.forces) <= 150.0) for m in mine)
     finally:
         for p in (sim, force):
             p.stop()
