@@ -227,10 +227,15 @@ def test_replay_pause_topic_and_service(original: Path, ros_domain: int, tmp_pat
                 assert future.result().success
                 assert rp.popen.wait(timeout=20) == 0, rp.output()
                 assert "paused" in rp.output() and "resumed" in rp.output()
-            end = time.monotonic() + 5.0  # a loaded reader may still be taking the tail
-            while len(got.times) < int(RATE_HZ * SECONDS) and time.monotonic() < end:
+            # every message was published after the resume (the replay's own count); a
+            # Python reader on a busy host loses part of a 2 kHz stream, so its count is
+            # only checked for the pause, not for completeness
+            n = int(RATE_HZ * SECONDS)
+            assert f"replay: published {n} messages" in rp.output(), rp.output()
+            end = time.monotonic() + 5.0
+            while len(got.times) < n and time.monotonic() < end:
                 time.sleep(0.05)
-            assert len(got.times) == int(RATE_HZ * SECONDS)
+            assert n_paused < len(got.times) <= n
             gaps = np.diff(got.times)
             assert gaps.max() > 0.5  # the pause (>= 0.8 s) is one gap ...
             # ... next to which a scheduling hiccup of this test's executor is small (one of
