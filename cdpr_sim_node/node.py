@@ -457,6 +457,9 @@ class SimNode(Node):
             self._sample = self._cell.sense(self.robot, self.latest_state, 0.0)
             self._publish_joints(stamp0)
         self._publish_state(stamp0)
+        # The start counts: a setpoint taken before the first step must not make a platform
+        # that starts within tolerance reach its goal one step late.
+        self._track_goal(self.rt_params)
         rtf = self.rt_params.realtime_factor
         anchor = deadline = time.monotonic_ns()
         anchor_step = 0

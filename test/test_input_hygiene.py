@@ -79,7 +79,9 @@ def test_force_node_checks_frames_stamps_and_logs_removals(ros_domain, tmp_path,
         base_ok = [a for a in answered if a >= t0]
         for k in range(20):  # stamps that go back by 50 ms
             pub.publish(_state(t0 + (299 - 50) * 10**6 + k))
-        pub.publish(_state(0))  # an unset stamp
+        for _ in range(10):  # an unset stamp (best effort: a single sample may be lost)
+            pub.publish(_state(0))
+            spin(0.001)
         intact = [True] * ROBOT.m
         intact[3] = False
         for k in range(50):  # the flag arrives in many states: one log line
@@ -88,7 +90,9 @@ def test_force_node_checks_frames_stamps_and_logs_removals(ros_domain, tmp_path,
         for index in (99, 65535, 2, 2):  # two unknown indices right after another
             brk.publish(CableBreak(cable_index=index, reason="test"))
         spin(0.5)
-        pub.publish(_state(time.time_ns() + 10 * 10**9))  # 10 s ahead of this clock
+        for _ in range(10):  # 10 s ahead of this clock
+            pub.publish(_state(time.time_ns() + 10 * 10**9))
+            spin(0.001)
         spin(1.0)
     finally:
         node.destroy_node()

@@ -295,7 +295,14 @@ def test_bad_messages_and_parameters_are_answered_and_nodes_keep_running(ros_dom
             assert force.running() and sim.running()
             # the force node's own (this probe's bad setpoints can arrive late under load)
             mine = [m for m in got if m.method_name]
-            assert len(mine) > 100, "force node stopped publishing"
+            # judged by the node's cycle counter: a Python reader beside a 2 kHz stream on a
+            # busy host receives a varying part of it (48 of ~2000 once in CI)
+            cycles = [m.cycle for m in mine]
+            assert len(mine) >= 5 and max(cycles) - min(cycles) > 1000, (
+                "force node stopped publishing",
+                len(mine),
+                cycles[:1] + cycles[-1:],
+            )
             assert all(np.all(np.asarray(m.forces) <= 150.0) for m in mine)
     finally:
         for p in (sim, force):

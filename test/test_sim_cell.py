@@ -200,6 +200,9 @@ def test_cell_bad_effort_arrays_are_dropped_and_the_watchdog_brakes(start_sim, p
     pub = probe.node.create_publisher(Float64MultiArray, EFFORT_COMMANDS.name, 10)
     assert probe.spin_until(lambda: len(joints) > 0 and len(probe.states) > 0, 15.0), sim.output()
     assert probe.spin_until(lambda: pub.get_subscription_count() > 0, 5.0)
+    # Each bad array goes once (the count is checked): give the sim's best-effort reader
+    # time to match this writer too (discovery completes on each side on its own).
+    probe.spin_for(0.5)
     bad = [
         [-0.3] * 3,  # 3 for 5 cables
         [-0.3, math.nan, -0.3, -0.3, -0.3],

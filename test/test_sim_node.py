@@ -286,19 +286,28 @@ def test_bad_setpoints_and_break_requests_do_not_kill_it(start_sim, probe) -> No
         probe.spin_for(0.01)  # answer a state just published: fresh by content
         stamp = probe.states[-1][1].header.stamp
         pub.publish(WinchSetpoint(state_stamp=stamp, forces=forces, cable_active=[True] * 5))
-        probe.spin_for(0.15)
+        probe.spin_for(0.02)
 
-    send([10.0, 10.0, 10.0])  # wrong length
-    send([10.0, math.nan, 10.0, 10.0, 10.0])  # NaN
-    send([10.0, math.inf, 10.0, 10.0, 10.0])  # Inf
+    def send_until(forces: list[float], done: Callable[[], bool], what: str) -> None:
+        """The sim reads setpoints best effort: one sample may be lost, so the same setpoint
+        is sent again until its effect shows (a log line, the applied forces)."""
+        deadline = time.monotonic() + 10.0
+        while not done():
+            assert time.monotonic() < deadline and sim.proc.poll() is None, (what, sim.output())
+            send(forces)
+
+    send_until([10.0, 10.0, 10.0], lambda: "3 forces for 5 cables" in sim.output(), "length")
+    send_until([10.0, math.nan, 10.0, 10.0, 10.0], lambda: "NaN/Inf force" in sim.output(), "NaN")
+    send([10.0, math.inf, 10.0, 10.0, 10.0])  # Inf (the same log line as NaN: once is enough)
+    probe.spin_for(0.15)
     _, held = probe.states[-1]
     assert sim.proc.poll() is None
     assert (held.pose.position.x, held.pose.position.y) == (0.35, 0.8)  # still held
     assert list(held.applied_forces) == [0.0] * 5
-    send([20.0, 30.0, -5.0, 40.0, 10.0])  # valid: releases the hold, -5 N applied as 0 N
     applied = [20.0, 30.0, 0.0, 40.0, 10.0]
-    # The state stream keeps a deep history: wait for the backlog, not a fixed time.
-    assert probe.spin_until(lambda: list(probe.states[-1][1].applied_forces) == applied, 5.0)
+    # valid: releases the hold, -5 N applied as 0 N (the state stream's backlog: by content)
+    send_until([20.0, 30.0, -5.0, 40.0, 10.0],
+               lambda: list(probe.states[-1][1].applied_forces) == applied, "valid")  # fmt: skip
     _, moving = probe.states[-1]
     assert (moving.pose.position.x, moving.pose.position.y) != (0.35, 0.8)
     send([1.0, 2.0])  # bad again: the previous command is kept
@@ -473,9 +482,16 @@ def test_outcome_in_the_final_log_line_and_on_diagnostics(
     pub = probe.node.create_publisher(WinchSetpoint, SETPOINT.name, SETPOINT.qos)
     assert probe.spin_until(lambda: len(probe.states) > 0, 10.0), sim.output()
     assert probe.spin_until(lambda: pub.get_subscription_count() > 0, 5.0)
-    stamp = probe.states[-1][1].header.stamp
-    pub.publish(WinchSetpoint(state_stamp=stamp, forces=[5.0] * 5, cable_active=[True] * 5))
+    # The sim reads setpoints best effort: one sample can be lost (or sent before its reader
+    # matched), so the same setpoint is repeated until a state shows it applied.
+    deadline = time.monotonic() + 20.0
+    while not any(sum(m.applied_forces) > 0.0 for _, m in probe.states):
+        assert sim.proc.poll() is None and time.monotonic() < deadline, sim.output()
+        stamp = probe.states[-1][1].header.stamp
+        pub.publish(WinchSetpoint(state_stamp=stamp, forces=[5.0] * 5, cable_active=[True] * 5))
+        probe.spin_for(0.01)
     while sim.proc.poll() is None:
+        assert time.monotonic() < deadline, sim.output()
         probe.spin_for(0.05)
     probe.spin_for(0.5)
     assert sim.wait(timeout=15.0) == 0, sim.output()

@@ -391,8 +391,13 @@ def live(tmp_path_factory) -> Iterator[dict]:
             after_bad = client.get(["f_min", "zeta"])
             time.sleep(0.15)
             ok_p = client.set("p", parse_value("50.0"))
+            t_p = time.monotonic()
             assert sim.wait(20.0) is not None, sim.log()
-            time.sleep(0.3)
+            # Two CI runs had neither change in the bag when the recorder stopped 2 s after
+            # them (the test's own reader had both). Our reading: a reliable sample lost on
+            # the way to a loaded recorder is re-sent after the writer's next heartbeat, in
+            # Fast DDS every 3 s; so the recorder runs on 3.5 s after the last change.
+            time.sleep(max(0.3, t_p + 3.5 - time.monotonic()))
             procs[1].stop()
             yield {
                 "bag": bag, "domain": domain, "force": force, "ok_zeta": ok_zeta, "bad": bad,
