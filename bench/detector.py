@@ -3,15 +3,11 @@ robot, and the detection latency of a break, offline (ROS-free), with the force 
 joint_states pipeline: cdpr_core.cell_estimator (JointMap.decode, PoseEstimator, SetpointWindow,
 detector_residuals) + BreakDetector, closed through controller_step on the estimated pose.
 
-The cell model (this script's, the sim's cell-mode defaults):
-  drives    first-order lag tau = 2 ms from setpoint to cable force (exact discretisation)
-  sensors   1 ms delay (the joint state of step k shows step k - 1), tension noise
-            N(0, 0.5 N), encoder quantisation 2 pi / 2^16 rad (0.03 m drums: 2.9 um),
-            velocity noise N(0, 0.01 rad/s)
-  platform  cdpr_core.dynamics.euler_cromer_step at 1 kHz
-  a break   the cable's force goes to 0 at once, its drum (inertia 1e-4 kg m^2, still
-            driven by the last torque) runs away: rho_ddot = f_cmd r^2 / J winding in
-            (an assumption of this bench; the detector sees slack first anyway)
+The cell: the sim's own model, cdpr_core.cell_plant.WinchCell with its CellParams defaults
+(drive lag 2 ms, force-rate limit, 1 ms sensor delay, tension noise 0.5 N, 16-bit encoder,
+velocity noise, the unloaded drum's runaway under its last torque up to the velocity limit),
+coupled with cdpr_core.dynamics.euler_cromer_step at 1 kHz as the sim couples them. The
+detector's thresholds are the force node's parameter defaults (cdpr_force_node.params).
 
 Runs, in simulated time (default 10 min in all):
   rescue    the paper's r = 2 rescue (paper_r2_frame, cable 1 broken and known from t = 0,
@@ -29,7 +25,6 @@ Run: .venv/bin/python bench/detector.py [--minutes 10] [--breaks 20] [--seed 1]
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 import time
 from dataclasses import dataclass, field
@@ -43,12 +38,13 @@ if str(ROOT) not in sys.path:
 
 from cdpr_core.break_detector import BreakDetector  # noqa: E402
 from cdpr_core.cell_estimator import JointMap, PoseEstimator, SetpointWindow, detector_residuals  # noqa: E402
+from cdpr_core.cell_plant import CellParams, WinchCell  # noqa: E402
 from cdpr_core.controller import controller_step, safe_hold  # noqa: E402
 from cdpr_core.distribution import DistributorConfig, ForceDistributor  # noqa: E402
 from cdpr_core.dynamics import break_cable, euler_cromer_step, initial_state  # noqa: E402
-from cdpr_core.forward_kinematics import cable_lengths, length_jacobian  # noqa: E402
 from cdpr_core.robot import RobotModel, load_robot, resolve_robot_file  # noqa: E402
 from cdpr_core.wrench import FieldGains  # noqa: E402
+from cdpr_force_node.params import FORCE_PARAMS  # noqa: E402
 
 DT = 1e-3  # s, the cell's joint-state period
 START, GOAL = np.array([0.35, 0.8]), np.array([0.75, 0.75])  # m, the r = 2 rescue
@@ -56,28 +52,23 @@ EPISODE = 3.0  # s
 
 
 @dataclass(frozen=True)
-class Cell:
-    """The cell's drive and sensor model (the sim's cell-mode defaults)."""
-
-    lag: float = 0.002  # s, drive first-order time constant
-    delay_steps: int = 1  # sensor delay in joint-state periods (1 ms)
-    tension_std: float = 0.5  # N
-    quantum: float = 2 * math.pi / 2**16  # rad
-    velocity_std: float = 0.01  # rad/s
-    drum_inertia: float = 1e-4  # kg m^2 (a broken cable's runaway drum)
-
-
-@dataclass(frozen=True)
 class Thresholds:
-    """The force node's detector defaults (cdpr_force_node/params.py)."""
+    """The detector's thresholds, by default the force node's parameter defaults."""
 
-    tension_low: float = 2.5
-    setpoint_high: float = 4.0
-    setpoint_window: float = 0.006
-    residual_max: float = 0.005
-    runaway_rate: float = 2.0
-    debounce: int = 3
-    fk_max_residual: float = 0.01
+    tension_low: float
+    setpoint_high: float
+    setpoint_window: float
+    residual_max: float
+    runaway_rate: float
+    debounce: int
+    fk_max_residual: float
+
+    @classmethod
+    def node_defaults(cls) -> Thresholds:
+        d = {s.name: s.default for s in FORCE_PARAMS()}
+        return cls(d["break_tension_low"], d["break_setpoint_high"],
+                   d["break_setpoint_window"], d["break_residual_max"],
+                   d["break_runaway_rate"], d["break_debounce"], d["fk_max_residual"])  # fmt: skip
 
 
 @dataclass
@@ -101,15 +92,13 @@ def run(
     x0: np.ndarray,
     seconds: float,
     rng: np.random.Generator,
+    th: Thresholds,
     known_broken: frozenset[int] = frozenset(),
     break_at: tuple[int, float] | None = None,
-    cell: Cell = Cell(),
-    th: Thresholds = Thresholds(),
 ) -> Outcome:
     """One closed-loop run; detections of a cable other than ``break_at``'s (or any before
     its time) are false."""
     jm = JointMap(robot)
-    arrays = jm.arrays
     est = PoseEstimator(robot, th.fk_max_residual)
     det = BreakDetector(robot.m, th.tension_low, th.setpoint_high, th.residual_max,
                         th.runaway_rate, th.debounce)  # fmt: skip
@@ -121,63 +110,37 @@ def run(
     state = initial_state(robot, x0)
     for i in known_broken:
         state = break_cable(state, i)
-    applied = np.zeros(robot.m)
-    alpha = 1.0 - math.exp(-DT / cell.lag)
-    pending: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []  # the sensor delay line
-    runaway = None  # (cable, t_break, rho_at_break, acceleration)
+    # the sim holds f_min before the first setpoint; one seed per run from the bench's stream
+    cell = WinchCell(robot, CellParams(seed=int(rng.integers(2**63))),
+                     np.full(robot.m, robot.f_min), state)  # fmt: skip
     names = jm.names
-    r = np.array([w.length_per_rad for w in robot.winches])
     out = Outcome()
-    steps = round(seconds / DT)
-    for k in range(steps):
+    broken = False
+    for k in range(round(seconds / DT)):
         t = k * DT
-        if break_at is not None and runaway is None and t >= break_at[1]:
-            c = break_at[0]
-            state = break_cable(state, c)
-            acc = applied[c] * r[c] ** 2 / cell.drum_inertia
-            runaway = (c, t, cable_lengths(robot, state.x)[c], acc)
-        # --- the cell measures the truth (delayed) ---
-        rho = cable_lengths(robot, state.x)
-        rate = length_jacobian(robot, state.x) @ state.x_dot
-        force = applied.copy()
-        force[~state.intact] = 0.0
-        if runaway is not None:
-            c, tb, rho_b, acc = runaway
-            rho[c] = rho_b - 0.5 * acc * (t - tb) ** 2  # winding in
-            rate[c] = -acc * (t - tb)
-        q = (rho - arrays.l0) / arrays.gain
-        q = np.round(q / cell.quantum) * cell.quantum
-        qd = rate / arrays.gain + rng.normal(0.0, cell.velocity_std, robot.m)
-        tau = (force + rng.normal(0.0, cell.tension_std, robot.m)) * arrays.effort_gain
-        pending.append((q, qd, tau))
-        if len(pending) <= cell.delay_steps:
-            seen = None
-        else:
-            seen = pending.pop(0)
+        if break_at is not None and not broken and t >= break_at[1]:
+            state, broken = break_cable(state, break_at[0]), True
+        # --- the cell measures the truth (delayed, noisy), as the sim publishes it ---
+        sample = cell.sense(robot, state, DT)
         # --- the force node's pipeline on the joint state ---
-        if seen is not None:
-            rho_m, rate_m, f_m = jm.decode(names, *seen)
-            e = est.update(rho_m, rate_m, fk_intact)
-            out.fk_failures += not e.ok
-            res_e = detector_residuals(robot, e.fk, e.used, 0.5 * th.residual_max)
-            found = det.update(f_m, window.minimum(t), res_e, rate_m, fk_intact)
-            for ev in found:
-                real = break_at is not None and ev.cable == break_at[0] and t >= break_at[1]
-                (out.detected if real else out.false).append((t, ev.cable, ev.kinds))
-                fk_intact[ev.cable] = False
-                est.reset()
-                dist.remove_cable(ev.cable)
-            if e.ok:
-                res, _ = controller_step(robot, dist, e.x, e.x_dot, GOAL, gains)
-            else:
-                res = safe_hold(dist, np.zeros(robot.n), e.status)
-            command = res.forces
+        rho_m, rate_m, f_m = jm.decode(names, sample.position, sample.velocity, sample.effort)
+        e = est.update(rho_m, rate_m, fk_intact)
+        out.fk_failures += not e.ok
+        res_e = detector_residuals(robot, e.fk, e.used, 0.5 * th.residual_max, lengths=rho_m)
+        found = det.update(f_m, window.minimum(t), res_e, rate_m, fk_intact)
+        for ev in found:
+            real = break_at is not None and ev.cable == break_at[0] and t >= break_at[1]
+            (out.detected if real else out.false).append((t, ev.cable, ev.kinds))
+            fk_intact[ev.cable] = False
+            est.reset()
+            dist.remove_cable(ev.cable)
+        if e.ok:
+            res, _ = controller_step(robot, dist, e.x, e.x_dot, GOAL, gains)
         else:
-            command = safe_hold(dist, np.zeros(robot.n), "no state yet").forces
-        window.push(t, command)
-        # --- drives and platform ---
-        applied += alpha * (command - applied)
-        state = euler_cromer_step(robot, state, applied, DT)
+            res = safe_hold(dist, np.zeros(robot.n), e.status)
+        window.push(t, res.forces)
+        # --- drives and platform (the sim's step: drive lag, then eq. 4) ---
+        state = euler_cromer_step(robot, state, cell.drive(res.forces, DT), DT)
         out.steps += 1
     return out
 
@@ -190,15 +153,16 @@ def main(argv: list[str] | None = None) -> int:
     a = ap.parse_args(argv)
     robot = load_robot(resolve_robot_file("paper_r2_frame"))
     rng = np.random.default_rng(a.seed)
+    th = Thresholds.node_defaults()
     wall = time.perf_counter()
     half = 30.0 * a.minutes
     false, steps, fk_fail = [], 0, 0
     episodes = max(1, round(half / EPISODE))
     for _ in range(episodes):
-        o = run(robot, START, EPISODE, rng, known_broken=frozenset({1}))
+        o = run(robot, START, EPISODE, rng, th, known_broken=frozenset({1}))
         false += [("rescue", *f) for f in o.false]
         steps, fk_fail = steps + o.steps, fk_fail + o.fk_failures
-    o = run(robot, GOAL, half, rng)
+    o = run(robot, GOAL, half, rng, th)
     false += [("rest", *f) for f in o.false]
     steps, fk_fail = steps + o.steps, fk_fail + o.fk_failures
     minutes = steps * DT / 60.0
@@ -211,7 +175,7 @@ def main(argv: list[str] | None = None) -> int:
     for j in range(a.breaks):
         cable = j % robot.m
         tb = 0.3 + rng.uniform(0.0, 0.2)
-        o = run(robot, GOAL, tb + 0.05, rng, break_at=(cable, tb))
+        o = run(robot, GOAL, tb + 0.05, rng, th, break_at=(cable, tb))
         if o.detected:
             t, c, kinds = o.detected[0]
             latencies.append(((t - tb) * 1e3, cable, kinds))

@@ -397,7 +397,9 @@ def test_stale_state_holds_minimum_tensions_and_reports_it(ros_domain, tmp_path)
             got.clear()
             _spin_for(node, 1.5)  # no more states
             held = [m for m in got if m.method == WinchSetpoint.METHOD_SAFE_HOLD]
-            assert len(held) > 1000, len(held)
+            # by the node's cycle counter: the probe receives a varying part of 2 kHz
+            span = held[-1].cycle - held[0].cycle if held else 0
+            assert len(held) >= 20 and span > 2000, (len(held), span)
             assert all(np.all(np.asarray(m.forces) == 5.0) for m in held)
             assert got[-1].method == WinchSetpoint.METHOD_SAFE_HOLD
             assert any("stale" in d.status[0].message for d in diags)
