@@ -70,12 +70,8 @@ CANDIDATES: dict[str, dict[str, object]] = {
     "inline/pinned-busy": {**_PINNED, "loop_mode": "inline", "busy_wait": False},
     # the YAML's: thread loop, compiled I/O, state trigger, pinned, busy_wait, output phase
     "thread/pinned": {**_PINNED, "loop_mode": "thread"},
-    "thread/pinned-spin150": {**_PINNED, "loop_mode": "thread", "busy_wait_span": 1.5e-4},
     "thread/pinned-nospin": {**_PINNED, "loop_mode": "thread", "busy_wait": False},
-    # before output_phase (0.4.0): setpoints out as computed, spinning 80 % of the period
-    "thread/pinned-asap": {
-        **_PINNED, "loop_mode": "thread", "output_phase": 0.0, "busy_wait_span": 4.0e-4,
-    },
+    "thread/pinned-phase100": {**_PINNED, "loop_mode": "thread", "output_phase": 1.0e-4},
     "thread/pinned-dds": {**_PINNED, "loop_mode": "thread", "middleware_fifo_priority": 0},
     "thread/pinned-grid": {**_PINNED, "loop_mode": "thread", "state_trigger": False},
     # the node's defaults: no pinning, no spinning

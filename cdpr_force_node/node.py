@@ -106,6 +106,9 @@ _REANCHOR_S = 1.0  # s without a state: take the next one whatever its stamp
 _FUTURE_S = 1.0  # s: a state stamped this far ahead of this host's clock is warned about
 _WARN_PERIOD = 1.0  # s between two warnings of one kind
 _WARN_KINDS = 256  # distinct kinds remembered (bounded: frame names come from the wire)
+# A gap between two cycles this long is a stall (WARN): the drives went 20 periods at 2 kHz
+# without a new setpoint (RT throttling stopped a spinning loop for 50 ms here).
+_STALL_S = 0.01
 
 
 class _Snapshot(NamedTuple):
@@ -1053,6 +1056,12 @@ class ForceNode(Node):
             self._cell_diagnostics(found, span)
         if rate < 0.95 * target:
             found.append((WARN, f"rate {rate:.0f} Hz < target"))
+        if st.max_period > _STALL_S:
+            text = f"loop stalled: {st.max_period * 1e3:.1f} ms between two cycles in {span:.1f} s"
+            if st.c_wait and st.max_wake_late > 0.5 * st.max_period:
+                text += f" (woke {st.max_wake_late * 1e3:.1f} ms past its deadline: not run)"
+            found.append((WARN, text))
+            self._warn(text, "loop stall")
         if st.window_output_overruns > 0.01 * max(st.window_cycles, 1):
             text = (
                 f"{st.window_output_overruns} of {st.window_cycles} setpoints in {span:.1f} s "

@@ -167,9 +167,11 @@ def _spec():  # built lazily so the maths package does not import rclpy at impor
           read_only=True),
         S("busy_wait_span", "double", 1.5e-4, "how long before each deadline busy_wait "
           "spins. In the thread loop with state_trigger the spin also sees an arriving state "
-          "at once (a sleeping core wakes 40-400 us late here); keep it below ~90 % of the "
-          "period: SCHED_FIFO threads above 95 % of a core are throttled for 50 ms each "
-          "second (sched_rt_runtime_us)", unit="s", low=0.0, high=0.01, read_only=True),
+          "at once (a sleeping core wakes 40-400 us late here); with output_phase keep it "
+          "within 75 % of the period: SCHED_FIFO threads above 95 % of a core are throttled "
+          "for 50 ms each second (sched_rt_runtime_us), and the cycles a state starts "
+          "between the deadlines spin more than that share (here 80 % was throttled beside "
+          "two CPU hogs)", unit="s", low=0.0, high=0.01, read_only=True),
         S("output_phase", "double", 0.0, "each setpoint goes out this long after its cycle "
           "started (the state's arrival or the deadline) instead of as soon as it is "
           "computed: the computation's jitter (here a new state's cycle takes 50-300 us, a "
@@ -301,6 +303,10 @@ def _spec():  # built lazily so the maths package does not import rclpy at impor
 
 
 FORCE_PARAMS = _spec
+# Of the period, what busy_wait_span + output_phase may spin with SCHED_FIFO: 250 + 150 us
+# of 500 (80 %) was stopped for 50 ms by RT throttling in each of 4 runs beside two CPU
+# hogs, 150 + 150 us (60 %) in none of 3 (bench/loop.py --state-source cell --hogs 2).
+_MAX_SPIN_SHARE = 0.75
 
 
 def _check_cell(values: dict[str, Any], robot: RobotModel) -> str | None:
@@ -347,11 +353,13 @@ def check_values(values: dict[str, Any], robot: RobotModel, specs: dict) -> str 
             f"1/control_rate ({period:.6g} s)"
         )
     spun = values["output_phase"] + (values["busy_wait_span"] if values["busy_wait"] else 0.0)
-    if values["fifo_priority"] > 0 and spun > 0.9 * period:
+    if values["fifo_priority"] > 0 and spun > _MAX_SPIN_SHARE * period:
         return (
-            f"busy_wait_span + output_phase ({spun:.6g} s) must stay below 90 % of the period "
-            f"({period:.6g} s): a SCHED_FIFO loop spinning above 95 % of a core is stopped "
-            "for 50 ms each second (sched_rt_runtime_us)"
+            f"busy_wait_span + output_phase ({spun:.6g} s) must stay within "
+            f"{_MAX_SPIN_SHARE:.0%} of the period ({period:.6g} s): a SCHED_FIFO loop "
+            "spinning above 95 % of a core is stopped for 50 ms each second "
+            "(sched_rt_runtime_us), and the cycles a state starts between the deadlines "
+            "spin more than this share"
         )
     try:
         make_distributor(robot, ForceParams.from_values(values), set())

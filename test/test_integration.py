@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import math
 import os
+import re
 import signal
 import sys
 import time
@@ -327,7 +328,7 @@ def _p(*values: str) -> list[str]:
                 "busy_wait_span:=0.0004",
                 "output_phase:=0.0001",
             ),
-            "busy_wait_span + output_phase (0.0005 s) must stay below 90 % of the period",
+            "busy_wait_span + output_phase (0.0005 s) must stay within 75% of the period",
         ),
     ],
 )
@@ -350,6 +351,32 @@ def test_setpoints_later_than_the_output_phase_are_a_warning(ros_domain, tmp_pat
         while want not in force.log() and time.monotonic() < deadline and force.running():
             time.sleep(0.1)
         assert want in force.log(), force.log()[-2000:]
+    finally:
+        force.stop()
+
+
+def test_a_stalled_loop_is_a_warning(ros_domain, tmp_path):
+    """The OS does not run the node for 0.1 s (SIGSTOP): 200 periods without a setpoint,
+    which the log and /diagnostics report as a stall, naming the late wake-up."""
+    force = NodeProcess("force_node", ["--ros-args", "--params-file", str(PARAMS)],
+                        ros_domain, tmp_path)  # fmt: skip
+    try:
+        deadline = time.monotonic() + 20.0
+        while "robot paper_r2_frame" not in force.log():
+            assert time.monotonic() < deadline and force.running(), force.log()[-2000:]
+            time.sleep(0.1)
+        time.sleep(1.5)  # in the loop, a first report out
+        assert "loop stalled" not in force.log(), force.log()[-2000:]
+        os.killpg(force.proc.pid, signal.SIGSTOP)
+        time.sleep(0.1)
+        os.killpg(force.proc.pid, signal.SIGCONT)
+        pattern = re.compile(r"WARN.*loop stalled: (\d+\.\d) ms between two cycles.*"
+                             r"woke (\d+\.\d) ms past its deadline")  # fmt: skip
+        deadline = time.monotonic() + 10.0
+        while not (found := pattern.search(force.log())):
+            assert time.monotonic() < deadline and force.running(), force.log()[-2000:]
+            time.sleep(0.1)
+        assert float(found.group(1)) >= 95.0 and float(found.group(2)) >= 50.0, found.group(0)
     finally:
         force.stop()
 

@@ -32,7 +32,9 @@ cdpr_force_node:
     loop_cpu_affinity: [1]           # the loop on a CPU of its own (a cell: an isolated core)
     cpu_affinity: [0]                # the node's other threads with the sim and the recorder
     busy_wait: true                  # spin before each deadline on that CPU ...
-    busy_wait_span: 0.00025          # s: ... half of each period: an arriving state is seen at once
+    busy_wait_span: 0.00015          # s: ... an arriving state is seen at once; with the phase
+                                     # 60 % of the period (250 us: 80 %, RT-throttled for
+                                     # 50 ms beside two CPU hogs)
     output_phase: 0.00015            # s: each setpoint out 150 us after its cycle starts (state
                                      # arrival or deadline): no compute jitter in the stream
                                      # (cell mode: period p99 605-632 -> 526-535 us)
