@@ -205,12 +205,13 @@ def _bench():
 def test_detector_pipeline_no_false_detection_and_a_fast_break():
     b = _bench()
     rng = np.random.default_rng(4)
-    rescue = b.run(R2, b.START, b.EPISODE, rng, known_broken=frozenset({1}))
+    th = b.Thresholds.node_defaults()  # the sim's cell model, the node's thresholds
+    rescue = b.run(R2, b.START, b.EPISODE, rng, th, known_broken=frozenset({1}))
     assert rescue.false == [] and rescue.fk_failures == 0
-    rest = b.run(R2, b.GOAL, 2.0, rng)
+    rest = b.run(R2, b.GOAL, 2.0, rng, th)
     assert rest.false == []
     for cable in range(R2.m):
-        o = b.run(R2, b.GOAL, 0.35, rng, break_at=(cable, 0.3))
+        o = b.run(R2, b.GOAL, 0.35, rng, th, break_at=(cable, 0.3))
         assert o.false == [] and [c for _, c, _ in o.detected] == [cable]
         assert o.detected[0][0] - 0.3 <= 0.005  # 1 ms delay + debounce 3 at 1 kHz
 

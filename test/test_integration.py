@@ -357,26 +357,42 @@ def test_setpoints_later_than_the_output_phase_are_a_warning(ros_domain, tmp_pat
 
 def test_a_stalled_loop_is_a_warning(ros_domain, tmp_path):
     """The OS does not run the node for 0.1 s (SIGSTOP): 200 periods without a setpoint,
-    which the log and /diagnostics report as a stall, naming the late wake-up."""
+    which /diagnostics reports as a WARN stall, and the log too
+    (throttled per kind: a loaded host may have stalled a fresh node by itself just before)."""
+    from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+
     force = NodeProcess("force_node", ["--ros-args", "--params-file", str(PARAMS)],
                         ros_domain, tmp_path)  # fmt: skip
+    # "(woke X ms past its deadline: not run)" follows when the stop hit the C wait; a
+    # stop while the loop computed or spun has no late wake-up to name
+    pattern = re.compile(r"loop stalled: (\d+\.\d) ms between two cycles")
     try:
-        deadline = time.monotonic() + 20.0
-        while "robot paper_r2_frame" not in force.log():
-            assert time.monotonic() < deadline and force.running(), force.log()[-2000:]
+        with _probe("itest_stall") as (node, _):
+            diags: list[DiagnosticArray] = []
+            node.create_subscription(
+                DiagnosticArray, topics.DIAGNOSTICS.name, diags.append, topics.DIAGNOSTICS.qos
+            )
+            deadline = time.monotonic() + 30.0
+            while not diags:  # in the loop, a first report out
+                assert time.monotonic() < deadline and force.running(), force.log()[-2000:]
+                _spin_for(node, 0.1)
+            os.killpg(force.proc.pid, signal.SIGSTOP)
             time.sleep(0.1)
-        time.sleep(1.5)  # in the loop, a first report out
-        assert "loop stalled" not in force.log(), force.log()[-2000:]
-        os.killpg(force.proc.pid, signal.SIGSTOP)
-        time.sleep(0.1)
-        os.killpg(force.proc.pid, signal.SIGCONT)
-        pattern = re.compile(r"WARN.*loop stalled: (\d+\.\d) ms between two cycles.*"
-                             r"woke (\d+\.\d) ms past its deadline")  # fmt: skip
-        deadline = time.monotonic() + 10.0
-        while not (found := pattern.search(force.log())):
-            assert time.monotonic() < deadline and force.running(), force.log()[-2000:]
-            time.sleep(0.1)
-        assert float(found.group(1)) >= 95.0 and float(found.group(2)) >= 50.0, found.group(0)
+            os.killpg(force.proc.pid, signal.SIGCONT)
+
+            def stop_reported() -> bool:
+                return any(
+                    s.level >= DiagnosticStatus.WARN and float(gap) >= 95.0
+                    for a in diags
+                    for s in a.status
+                    for gap in pattern.findall(s.message)
+                )
+
+            deadline = time.monotonic() + 10.0
+            while not stop_reported():
+                assert time.monotonic() < deadline and force.running(), force.log()[-2000:]
+                _spin_for(node, 0.1)
+        assert re.search(r"WARN.*" + pattern.pattern, force.log()), force.log()[-2000:]
     finally:
         force.stop()
 
