@@ -106,8 +106,9 @@ _REANCHOR_S = 1.0  # s without a state: take the next one whatever its stamp
 _FUTURE_S = 1.0  # s: a state stamped this far ahead of this host's clock is warned about
 _WARN_PERIOD = 1.0  # s between two warnings of one kind
 _WARN_KINDS = 256  # distinct kinds remembered (bounded: frame names come from the wire)
-# A gap between two cycles this long is a stall (WARN): the drives went 20 periods at 2 kHz
-# without a new setpoint (RT throttling stopped a spinning loop for 50 ms here).
+# A gap between two cycles this long (and over two periods) is a stall (WARN): the drives
+# went 20 periods at 2 kHz without a new setpoint (RT throttling stopped a spinning loop for
+# 50 ms here).
 _STALL_S = 0.01
 
 
@@ -1056,7 +1057,7 @@ class ForceNode(Node):
             self._cell_diagnostics(found, span)
         if rate < 0.95 * target:
             found.append((WARN, f"rate {rate:.0f} Hz < target"))
-        if st.max_period > _STALL_S:
+        if st.max_period > max(_STALL_S, 2.0 / target):
             text = f"loop stalled: {st.max_period * 1e3:.1f} ms between two cycles in {span:.1f} s"
             if st.c_wait and st.max_wake_late > 0.5 * st.max_period:
                 text += f" (woke {st.max_wake_late * 1e3:.1f} ms past its deadline: not run)"

@@ -299,7 +299,7 @@ def test_bad_messages_and_parameters_are_answered_and_nodes_keep_running(ros_dom
             # judged by the node's cycle counter: a Python reader beside a 2 kHz stream on a
             # busy host receives a varying part of it (48 of ~2000 once in CI)
             cycles = [m.cycle for m in mine]
-            assert len(mine) >= 5 and max(cycles) - min(cycles) > 1000, (
+            assert len(mine) >= 5 and max(cycles) - min(cycles) > 500, (
                 "force node stopped publishing",
                 len(mine),
                 cycles[:1] + cycles[-1:],
@@ -440,9 +440,11 @@ def test_stale_state_holds_minimum_tensions_and_reports_it(ros_domain, tmp_path)
             got.clear()
             _spin_for(node, 1.5)  # no more states
             held = [m for m in got if m.method == WinchSetpoint.METHOD_SAFE_HOLD]
-            # by the node's cycle counter: the probe receives a varying part of 2 kHz
+            # by the node's cycle counter, not by a count: a loaded Python reader receives a
+            # varying part of 2 kHz, or works through the reliable backlog slower than real
+            # time (1658 consecutive cycles in 1.5 s once in CI)
             span = held[-1].cycle - held[0].cycle if held else 0
-            assert len(held) >= 20 and span > 2000, (len(held), span)
+            assert len(held) >= 20 and span > 500, (len(held), span)
             assert all(np.all(np.asarray(m.forces) == 5.0) for m in held)
             assert got[-1].method == WinchSetpoint.METHOD_SAFE_HOLD
             assert any("stale" in d.status[0].message for d in diags)

@@ -224,8 +224,12 @@ def test_cell_bad_effort_arrays_are_dropped_and_the_watchdog_brakes(start_sim, p
     )
 
     def braked() -> dict[int, PlatformState]:
+        """The last braked episode (a loaded probe's sends can be > command_timeout apart,
+        so the watchdog may brake and release during them too)."""
         fault = PlatformState.DRIVE_FAULT
-        return {_stamp_ns(m): m for _, m in probe.states if m.drive_state == fault}
+        states = {_stamp_ns(m): m for _, m in probe.states}
+        free = max((t for t, m in states.items() if m.drive_state != fault), default=-1)
+        return {t: m for t, m in states.items() if m.drive_state == fault and t > free}
 
     assert probe.spin_until(lambda: len(braked()) > 100, 20.0), len(braked())
     faults = braked()
