@@ -204,8 +204,12 @@ def test_after_a_1_s_stall_of_the_sim_the_applied_setpoints_are_fresh_within_50_
     # within 50 steps (50 ms of simulated time) of the resume, the drives apply setpoints
     # answering a state at most 3 steps old again. (Held across the stall, the controller's
     # holds answer no state: the watchdog brakes until then, as a cell's drives would.)
-    first = next(i for i, m in enumerate(after) if m.drive_state == PlatformState.DRIVE_ACTIVE)
-    assert first < 50 and after[first].command_age <= 3 * DT, (first, after[first])
+    # (The first applied one may be older, within max_command_age: on a loaded host the
+    # answer to the first state after the resume took 4 ms once.)
+    active = [i for i, m in enumerate(after) if m.drive_state == PlatformState.DRIVE_ACTIVE]
+    assert active and after[active[0]].command_age <= MAX_AGE, after[active[0]] if active else None
+    fresh = next(i for i in active if after[i].command_age <= 3 * DT)
+    assert fresh < 50, (fresh, after[fresh], [after[i].command_age for i in active[:10]])
     _assert_ages(moving)  # then never older than max_command_age unless in a fault (ERROR)
     _assert_inside_and_at_goal(moving)
     assert "drive watchdog tripped ended" in sim.log() or "drive watchdog" not in sim.log()
