@@ -4,12 +4,14 @@ the BVLS slack QP of ``references``, on both backends (the compiled kernel and n
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from references import lp_margin, min_norm_qp_r1, nearest_corner_ref, slack_qp_ref
-from strategies import ROBOT_DIR_HINT, cablar, make_problem, problems
+from strategies import ROBOT_DIR_HINT, Problem, cablar, make_problem, problems
 
 from cdpr_core.distribution import (
     DistributorConfig,
@@ -97,15 +99,36 @@ def test_auto_inside_wfw_for_r1_returns_the_min_norm_solution(backend, pr):
         np.testing.assert_allclose(res.forces, exact, rtol=0, atol=1e-8 * float(pr.hi.max()))
 
 
+# The closed form misses this one (its solution lies on two upper bounds); the LP finds it.
+_ICF_MISS = Problem(
+    AT=np.array([
+        [0.36947548, -0.92174057, -0.96150558, 0.94446108, -0.98042564],
+        [0.92924048, -0.38780708, -0.27478539, -0.3286233, 0.19688971],
+        [0.11458829, 0.17956994, -0.10763511, 0.1490236, 0.06537339],
+    ]),
+    w=np.array([213.96571115, 34.61399566, -46.26763036]),
+    lo=np.array([24.78871221, 46.14138838, 7.31080656, 17.48917292, 42.58334398]),
+    hi=np.array([849.422369, 166.6219741, 874.82815221, 109.73532029, 673.68262706]),
+)  # fmt: skip
+
+
 @settings(max_examples=30, deadline=None)
 @given(pr=problems(r_min=1, r_max=5, m_max=9))
+@example(pr=_ICF_MISS)
 def test_improved_closed_form_as_feasible_method(backend, pr):
     cfg = DistributorConfig(backend=backend, feasible_method=FeasibleMethod.IMPROVED_CLOSED_FORM)
     res = ForceDistributor(pr.n, pr.lo, pr.hi, cfg).compute(pr.AT, pr.w)
     _check_common(res, pr.AT, pr.w, pr.lo, pr.hi)
     if res.wrench_met:
-        assert res.producer is Producer.IMPROVED_CLOSED_FORM
         assert _cls(pr.AT, pr.w, pr.lo, pr.hi) >= 0
+        if res.producer is Producer.FEASIBILITY_LP:
+            # The closed form is incomplete (a solution on two upper bounds, found by CI's
+            # hypothesis run): the exact LP took over, which only a miss may cause.
+            alone = replace(cfg, exact_fallback=False)
+            miss = ForceDistributor(pr.n, pr.lo, pr.hi, alone).compute(pr.AT, pr.w)
+            assert not miss.wrench_met and miss.producer is Producer.NEAREST_CORNER
+        else:
+            assert res.producer is Producer.IMPROVED_CLOSED_FORM
     else:
         assert res.producer is Producer.NEAREST_CORNER
 
@@ -166,6 +189,8 @@ def test_remove_cable_zeroes_it_and_distributes_over_the_rest(backend, pr, data)
     if f_p is not None:
         assert res.producer is Producer.PUNCTURE and res.wrench_met
         np.testing.assert_allclose(res.forces[keep], f_p, rtol=0, atol=1e-12 * pr.hi.max())
+    elif res.producer is Producer.FEASIBILITY_LP:  # a puncture miss the exact LP closed
+        assert res.wrench_met and _cls(AT_r, pr.w, lo_r, hi_r) >= 0
     else:
         assert res.producer is Producer.NEAREST_CORNER and not res.wrench_met
         # the two backends round d_j differently: ~eps cond^2 relative, times p in f
